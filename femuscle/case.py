@@ -181,7 +181,8 @@ class Case:
 
 SOLVER_KEYS = {"rtol": float, "etol": float, "dtol": float, "atol": float, "max_iter": int,
                "line_search": bool, "max_cutbacks": int, "opt_iter": int, "growth": float,
-               "predictor": bool, "linear_solver": str}
+               "predictor": bool, "linear_solver": str, "stabilisation": float,
+               "stabilise_after": int, "stabilise_about": str, "relax_at_step_end": bool}
 
 
 def load_case(path: str | os.PathLike) -> "Case | KneeCase":

@@ -384,3 +384,23 @@ def test_resume_restores_contact_multipliers(tmp_path):
     res = solve(pb3, [Step(0.5, dt=0.25), Step(1.0, dt=0.25)], QUIET, start=start)[-1]
     np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-9 * delta)
     assert res.term_summary["force_z"] == pytest.approx(ref.term_summary["force_z"], rel=1e-9)
+
+
+def test_each_multiplier_update_gets_its_own_newton_budget():
+    """AL: after every multiplier update Newton starts a fresh budget of max_iter iterations, so
+    an increment with several updates is not failed by their sum."""
+    from femuscle.solve.newton import NewtonSolver, SolverSettings
+
+    delta = 1e-5
+    msgs: list[str] = []
+    pb, term = _block_on_plane(n=2, delta=delta, al_tolerance=1e-14, al_max_iter=4)
+    r = NewtonSolver(pb, SolverSettings(progress=False), log=msgs.append).solve([Step(1.0)])[-1]
+    passes = [int(m.split("after ")[1].split()[0]) for m in msgs if "multipliers updated" in m]
+    assert len(passes) == 4
+    last_pass = r.iterations - sum(passes)
+    budget = max(passes + [last_pass])
+    assert budget < r.iterations  # a budget shared by all passes would fail at this max_iter
+    pb, term = _block_on_plane(n=2, delta=delta, al_tolerance=1e-14, al_max_iter=4)
+    r2 = NewtonSolver(pb, SolverSettings(progress=False, max_iter=budget, max_cutbacks=0)).solve([Step(1.0)])[-1]
+    assert r2.term_summary["augmentations"] == 4
+    np.testing.assert_allclose(r2.u, r.u, rtol=0, atol=1e-12)

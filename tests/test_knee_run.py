@@ -50,8 +50,10 @@ def test_results_folder_layout(passive_run):
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "converged" and s["last_knee_flexion_deg"] == pytest.approx(10.0)
     for key in ("schema_version", "femuscle_version", "max_penetration_m", "J_min", "J_max", "wall_time_s",
-                "compile_time_s", "steps", "newton_iterations", "theta_min", "theta_max"):
+                "compile_time_s", "steps", "newton_iterations", "theta_min", "theta_max", "stabilisation"):
         assert key in s, key
+    # the case runs without viscous stabilisation: its summary says so
+    assert s["stabilisation"]["zeta"] == 0.0 and s["stabilisation"]["damped_steps"] == 0
     m = s["muscles"]["rectus_femoris"]
     for key in ("mtu_excursion_m", "fibre_excursion_m", "fibre_excursion_normalised", "fibre_stretch_range",
                 "moment_arm_peak_m", "moment_arm_peak_deg", "aponeuroses", "tendons"):
@@ -118,6 +120,10 @@ def test_resume_continues_to_the_same_state(passive_run, tmp_path):
     assert main(["run", str(_case(tmp_path, 5.0, "c5.toml")), "--out", str(out), "--quiet"]) == 0
     n5 = len(read_pvd(out / "run.pvd"))
     assert main(["run", str(_case(tmp_path, 10.0, "c10.toml")), "--out", str(out), "--quiet", "--resume"]) == 0
+    with np.load(out / "checkpoint" / "state.npz") as ck:
+        # the load parameter (1 + knee angle), not the angle, and the contact term's AL multipliers
+        assert float(ck["time"]) == pytest.approx(11.0)
+        assert int(ck["n_terms"]) == 1 and "term0_0" in ck.files
     a = np.load(out / "checkpoint" / "state.npz")["u"]
     b = np.load(full / "checkpoint" / "state.npz")["u"]
     np.testing.assert_allclose(a, b, atol=1e-9)

@@ -560,12 +560,19 @@ def export_knee(case, out: str | os.PathLike, title: str | None = None, contact_
     """Write a knee case as febio_spec 4.0 (see :func:`knee_export_data` and docs/febio.md).
 
     A case's ``matrix_continuation`` is not exported (a warning says so): the file ramps the
-    activation as femuscle does but keeps the muscles' G1, G2 at the case's values throughout."""
+    activation as femuscle does but keeps the muscles' G1, G2 at the case's values throughout.
+    Neither is the solver's viscous ``stabilisation`` (warning too)."""
     if getattr(case, "matrix_continuation", 1.0) > 1.0:
         import warnings
 
         warnings.warn(f"{case.path}: matrix_continuation = {case.matrix_continuation:g} is not exported: the FEBio "
                       "file keeps G1, G2 at the case's values during the activation ramp", stacklevel=2)
+    zeta = float(getattr(case, "solver", {}).get("stabilisation", 0.0))
+    if zeta > 0.0:
+        import warnings
+
+        warnings.warn(f"{case.path}: [solver] stabilisation = {zeta:g} is not exported: the FEBio file is a "
+                      "plain quasi-static analysis", stacklevel=2)
     kp, bodies, contacts, times = knee_export_data(case)
     return write_febio(out, kp.model, kp.problem, kp.steps, times=times, rigid_bodies=bodies, contacts=contacts,
                        contact_type=contact_type, shell_thickness=shell_thickness,

@@ -171,11 +171,18 @@ class KneeOutputs:
             fl[str(idx)] = b.fibres.lengths(x).tolist()
         self._forces(res, solver, knee, x)
         g = res.gauss
+        f_stab = float(res.term_summary.get("stabilisation_force", 0.0))
+        f_muscle = sum(r[7] for r in self.force_rows if r[0] == idx and r[3].endswith("insertion"))
         self.states.append({
             "step": idx, "load": float(res.time), "knee_flexion_deg": knee, "iterations": int(res.iterations),
             "theta_min": float(g["theta"].min()), "theta_max": float(g["theta"].max()),
             "J_min": float(g["J"].min()), "J_max": float(g["J"].max()),
             "max_penetration_m": float(res.term_summary.get("max_penetration", 0.0)),
+            # viscous stabilisation (femuscle.solve.stabilisation): the damping force left in this
+            # state (N), as a share of the muscles' insertion forces, and the work done so far (J)
+            "stabilisation_force_n": f_stab,
+            "stabilisation_force_fraction": f_stab / f_muscle if f_muscle > 0 else 0.0,
+            "stabilisation_work_j": float(res.term_summary.get("stabilisation_work", 0.0)),
         })
         if kp.case.output["bones"]:
             bones = [(n, b.surface_at(res.time)) for n, b in kp.bodies.items() if b.vertices is not None]
@@ -186,7 +193,8 @@ class KneeOutputs:
         self.writer.summary_extra.update(self.extra)
         self.writer.on_step(replace(res, time=knee), solver)
         # the writer's checkpoint holds the knee angle as time; --resume needs the load parameter
-        self._checkpoint(res)
+        # (and the contact multipliers, which the writer saves with the state)
+        self.writer._checkpoint(res, solver)
         self._save_state()
         if self.progress:
             from tqdm import tqdm
@@ -243,14 +251,6 @@ class KneeOutputs:
             w.writerow([r[0], f"{r[1]:.12g}", r[2], r[3], *(f"{v:.12g}" for v in r[4:])])
         write_text_atomic(self.out / "forces.csv", buf.getvalue())
 
-    def _checkpoint(self, res) -> None:
-        def _w(tmp: str) -> None:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, index=res.index, time=res.time, u=res.u,
-                         activation=res.activation if res.activation is not None else np.zeros(0))
-
-        write_atomic(self.out / "checkpoint" / "state.npz", _w)
-
     def _save_state(self) -> None:
         from femuscle.io.atomic import write_json_atomic
 
@@ -275,6 +275,13 @@ class KneeOutputs:
             "J_min": min(s["J_min"] for s in st), "J_max": max(s["J_max"] for s in st),
             "theta_min": min(s["theta_min"] for s in st), "theta_max": max(s["theta_max"] for s in st),
             "max_penetration_m": max(s["max_penetration_m"] for s in st),
+            "stabilisation": {
+                "zeta": float(kp.case.solver.get("stabilisation", 0.0)),
+                "damped_steps": sum(1 for s in st if s.get("stabilisation_force_n", 0.0) > 0.0),
+                "max_force_n": max(s.get("stabilisation_force_n", 0.0) for s in st),
+                "max_force_fraction": max(s.get("stabilisation_force_fraction", 0.0) for s in st),
+                "work_j": max(s.get("stabilisation_work_j", 0.0) for s in st),
+            },
             "wall_time_s": time.perf_counter() - self.t_start, "compile_time_s": self.compile_time_s,
             "n_hex": int(kp.mesh.n_elements), "contact_excluded_nodes": dict(kp.contact_excluded_nodes), "step_log": self.writer.step_rows,
         }

@@ -12,11 +12,19 @@ Per increment t_n -> t_{n+1}:
    ||R_f|| <= rtol * R_ref (R_ref = max of the first residual, the reaction/external force norm),
    |du . R| <= etol * |du_0 . R_0| (energy), ||du|| <= dtol * ||u - u_n|| (displacement); or
    ||R_f|| <= atol.
+   When a force term updates its multipliers at convergence (augmented Lagrangian contact),
+   Newton continues from there with a fresh budget of ``max_iter`` iterations.
 4. **Failure** (J <= 0 that the line search cannot avoid, a residual that grows by ``div_factor``,
-   NaN, or ``max_iter`` iterations): the increment is halved and retried from u_n, up to
+   NaN, or ``max_iter`` iterations since the last multiplier update): the increment is halved and retried from u_n, up to
    ``max_cutbacks`` times in a row; then :class:`ConvergenceError` carries the last converged
    state. An increment that converged in at most ``opt_iter`` iterations lets the next grow by
    ``growth``.
+
+Optional viscous stabilisation (``stabilisation`` > 0, :mod:`femuscle.solve.stabilisation`) adds
+a damping force against the motion within an increment, to every increment or only to those
+retried after ``stabilise_after`` cut-backs; a predictor that moves a free dof more than
+``predictor_bound`` times the largest prescribed increment and more than 10 % of the model's size
+(a near-singular tangent) is discarded.
 
 Every converged increment is handed to the ``callbacks`` (writers) at once, so nothing that
 converged is lost when a later increment fails.
@@ -54,15 +62,36 @@ class SolverSettings:
     growth: float = 1.5
     div_factor: float = 1e6
     predictor: bool = True
+    #: the predictor is discarded when it moves a free dof more than this times the largest
+    #: prescribed increment (and more than 10 % of the model's size)
+    predictor_bound: float = 20.0
+    #: viscous stabilisation zeta (dimensionless, 0 = off): femuscle.solve.stabilisation
+    stabilisation: float = 0.0
+    #: apply it only to increments retried after at least this many consecutive cut-backs
+    #: (0: to every increment)
+    stabilise_after: int = 0
+    #: the damping acts on the motion away from "last" (the last converged state, as Abaqus'
+    #: STABILIZE; default) or "predictor" (the increment's predicted state: no drag on driven
+    #: motion, but a poor prediction on a large increment is then held; docs/knee.md)
+    stabilise_about: str = "last"
+    #: re-solve the last increment of every step without damping (a static end state)
+    relax_at_step_end: bool = True
     linear_solver: str = "auto"
     progress: bool = True
 
     def __post_init__(self) -> None:
         if self.atol < 0:
             raise ParameterError(f"solver setting atol must be >= 0, got {self.atol}")
-        for name in ("rtol", "etol", "dtol", "growth"):
+        for name in ("rtol", "etol", "dtol", "growth", "predictor_bound"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"solver setting {name} must be positive, got {getattr(self, name)}")
+        if not (np.isfinite(self.stabilisation) and self.stabilisation >= 0):
+            raise ParameterError(f"solver setting stabilisation must be >= 0, got {self.stabilisation}")
+        if self.stabilise_about not in ("predictor", "last"):
+            raise ParameterError(f"solver setting stabilise_about must be 'predictor' or 'last', got "
+                                 f"{self.stabilise_about!r}")
+        if self.stabilise_after < 0:
+            raise ParameterError(f"solver setting stabilise_after must be >= 0, got {self.stabilise_after}")
         if self.max_iter < 1 or self.max_cutbacks < 0:
             raise ParameterError("solver settings: max_iter >= 1 and max_cutbacks >= 0 required")
 
@@ -112,6 +141,17 @@ class NewtonSolver:
         self._kv = np.zeros(self.model.n_dofs)
         self.timings = {"assembly": 0.0, "factorize": 0.0, "solve": 0.0, "n_assembly": 0, "n_factorize": 0}
         self.results: list[StepResult] = []
+        self._stab = None
+        self._stab_on = False
+        self._dt_ref = 1.0
+        self._cutbacks = 0
+        self._size = float(np.ptp(self.model.mesh.nodes, axis=0).max()) if self.model.n_nodes else 1.0
+        if self.settings.stabilisation > 0:
+            from femuscle.solve.stabilisation import ViscousStabilisation, nodal_damping_weights
+
+            w = np.repeat(nodal_damping_weights(self.model.mesh, self.model.params[self.model.mat_of_elem, 0]), 3)
+            w[problem.fixed_dofs] = 0.0
+            self._stab = ViscousStabilisation(w, self.settings.stabilisation)
 
     # -- small helpers -------------------------------------------------------------------
     def log(self, msg: str) -> None:
@@ -138,6 +178,13 @@ class NewtonSolver:
                 R = R + r_t
                 if tangent and k_t is not None:
                     Kterm = k_t if Kterm is None else Kterm + k_t
+        if self._stab_on:
+            x = self.model.mesh.nodes + u.reshape(-1, 3)
+            e_t, r_t, k_t = self._stab.evaluate(x)
+            energy += e_t
+            R = R + r_t
+            if tangent:
+                Kterm = k_t if Kterm is None else Kterm + k_t
         data = None
         if tangent:
             scatter_matrix(ke, self.pattern.position, self._data)
@@ -194,6 +241,11 @@ class NewtonSolver:
         x_pos = self.model.mesh.nodes + u_n.reshape(-1, 3)
         for term in pb.terms:
             term.begin_step(x_pos, t1)
+        damped = self._stab is not None and t1 > t_n and self._cutbacks >= s.stabilise_after
+        about_last = s.stabilise_about == "last"
+        self._stab_on = damped and about_last
+        if self._stab_on:
+            self._stab.begin(x_pos, t1 - t_n, self._dt_ref)
         history: list[float] = []
         atol = s.atol + self.model.force_roundoff
         if free.size == 0:
@@ -207,11 +259,29 @@ class NewtonSolver:
             if Kt is not None:
                 rhs -= Kt @ dup
             du_f = self._solve(data, Kt, rhs[free])
-            step = dup.copy()
-            step[free] = du_f
-            u = self._line_search_inversion(u_n, step, t1, act)
+            big = float(np.abs(du_f).max())
+            # floor: 10 % of the model's size, so that tiny increments (and the relaxation of a
+            # damped state) never trip the bound
+            bound = max(s.predictor_bound * float(np.abs(dup[fixed]).max()), 0.1 * self._size) \
+                if fixed.size else np.inf
+            if big > bound:
+                # a near-singular tangent (close to a limit point) turns the linear extrapolation
+                # into a wild guess: start Newton from the rigidly moved boundary instead
+                self.log(f"  predictor discarded: free motion {big:.3e} m against a bound of {bound:.3e} m "
+                         "(near-singular tangent)")
+                u = u_n + dup
+            else:
+                step = dup.copy()
+                step[free] = du_f
+                u = self._line_search_inversion(u_n, step, t1, act)
         else:
             u = u_n + dup
+        if damped and not about_last:
+            # damping about the predicted state: on a smooth path the converged state differs from
+            # it only at second order in the increment, so the damping force vanishes with dt
+            # there instead of dragging on the motion the boundary drives
+            self._stab_on = True
+            self._stab.begin(self.model.mesh.nodes + u.reshape(-1, 3), t1 - t_n, self._dt_ref)
         R, data, Kt, en, jmin = self._evaluate(u, t1, act, True)
         if jmin <= 0.0:
             raise _Increment(f"element inverted by the boundary increment (min J {jmin:.3g})")
@@ -222,6 +292,7 @@ class NewtonSolver:
         e_ref = None
         last_du = None
         it = 0
+        it_pass = 0  # iterations before the current multiplier update
         while True:
             if not np.isfinite(r_norm):
                 raise _Increment("residual is not finite")
@@ -242,11 +313,15 @@ class NewtonSolver:
                         r_ref = max(r_ref, r_norm)
                         history.append(r_norm)
                         last_du = None
+                        # each multiplier update starts a new equilibrium solve with its own
+                        # iteration budget (the terms bound the number of updates per increment)
+                        self.log(f"    contact multipliers updated after {it - it_pass} iterations: |R| {r_norm:.3e} N")
+                        it_pass = it
                         continue
                     return u, it, history, act
             elif r_norm <= atol:
                 return u, it, history, act
-            if it >= s.max_iter:
+            if it - it_pass >= s.max_iter:
                 raise _Increment(f"no convergence in {s.max_iter} iterations (residual {r_norm:.3e} N)")
             it += 1
             du_f = self._solve(data, Kt, -R[free])
@@ -257,6 +332,18 @@ class NewtonSolver:
             r_norm = float(np.linalg.norm(R[free]))
             history.append(r_norm)
             self.log(f"    iter {it:2d}  |R| {r_norm:.3e} N  |du| {np.linalg.norm(du_f):.3e} m  minJ {jmin:.4f}")
+
+    def _relax(self, u, t, iters, hist, info):
+        """The damped state at the end of a step re-solved without damping (the load held at t),
+        so that step ends (e.g. the activated reference state) are static equilibria; when that
+        fails the damped state is kept and the log says so."""
+        try:
+            u_rel, it2, h2, _ = self._increment(u, t, t)  # t_n == t1: no damping
+        except (_Increment, LinearSolverError) as exc:
+            self.log(f"  the damped end-of-step state could not be relaxed to static equilibrium: {exc}")
+            return u, iters, hist, info
+        self.log(f"  relaxed to static equilibrium at the end of the step ({it2} iterations without damping)")
+        return u_rel, iters + it2, hist + h2, dict(info, stabilisation_force=0.0)
 
     def _line_search_inversion(self, u0, step, t, act):
         """Predictor: the prescribed part of ``step`` is applied in full; its free part is scaled
@@ -372,12 +459,14 @@ class NewtonSolver:
                 dt = step.dt or span
                 dt_min = step.dt_min or span * 1e-4
                 dt_max = step.dt_max or span
+                self._dt_ref = dt
                 cutbacks = 0
                 while t < step.end_time - 1e-12 * max(1.0, abs(step.end_time)):
                     t1 = min(t + dt, step.end_time)
                     if step.end_time - t1 < 1e-9 * span:
                         t1 = step.end_time
                     self.log(f"step {index + 1}: load {t:.6g} -> {t1:.6g}")
+                    self._cutbacks = cutbacks
                     try:
                         u_new, iters, hist, act = self._increment(u, t, t1)
                     except (_Increment, LinearSolverError) as exc:
@@ -393,11 +482,20 @@ class NewtonSolver:
                         self.log(f"  cut back: increment {dt:.4g}")
                         continue
                     cutbacks = 0
+                    info = None
+                    if self._stab_on:
+                        info = self._stab.accept(model.mesh.nodes + u_new.reshape(-1, 3))
+                        if s.relax_at_step_end and t1 >= step.end_time - 1e-12 * max(1.0, abs(step.end_time)):
+                            u_new, iters, hist, info = self._relax(u_new, t1, iters, hist, info)
                     t, u = t1, u_new
                     index += 1
                     act_now = act
                     R, *_ = self._evaluate(u, t, act_now, False)
                     res = self._make_result(index, t, u, R, iters, hist, act_now)
+                    if info is not None:
+                        res.term_summary.update(info)
+                        self.log(f"  stabilisation: damping force {info['stabilisation_force']:.3e} N, "
+                                 f"work so far {info['stabilisation_work']:.3e} J")
                     for term in self.problem.terms:
                         term.commit(model.mesh.nodes + u.reshape(-1, 3), t)
                     self._emit(res)
