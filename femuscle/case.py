@@ -182,7 +182,20 @@ class Case:
 SOLVER_KEYS = {"rtol": float, "etol": float, "dtol": float, "atol": float, "max_iter": int,
                "line_search": bool, "max_cutbacks": int, "opt_iter": int, "growth": float,
                "predictor": bool, "linear_solver": str, "stabilisation": float,
-               "stabilise_after": int, "stabilise_about": str, "relax_at_step_end": bool}
+               "stabilise_after": int, "stabilise_about": str, "relax_at_step_end": bool,
+               "relax_holds": int}
+
+
+def _check_solver(reader: "_Reader", solver: dict) -> None:
+    """Values the solver itself refuses (e.g. a negative stabilisation) fail at load, naming the key."""
+    from femuscle.errors import ParameterError
+    from femuscle.solve.newton import SolverSettings
+
+    try:
+        SolverSettings(**solver)
+    except ParameterError as exc:
+        key = next((k for k in sorted(solver, key=len, reverse=True) if k in str(exc)), None)
+        raise reader.fail(key, str(exc)) from None
 
 
 def load_case(path: str | os.PathLike) -> "Case | KneeCase":
@@ -305,6 +318,7 @@ def parse_case(data: dict, path: str = "<case>") -> Case:
                 raise sr.fail(k, f"unknown solver setting{_suggest(k, SOLVER_KEYS)}")
             kind_ = SOLVER_KEYS[k]
             solver[k] = sr.get(k, kind_)
+        _check_solver(sr, solver)
     top.finish()
     return Case(path=path, mesh=mesh, materials=tuple(materials), regions=regions, fibre_direction=direction,
                 boundary=tuple(bcs), activation=activation, activation_ramp=act_ramp, steps=tuple(steps),
@@ -367,6 +381,7 @@ def build_problem(case: "Case | KneeCase"):
 #     value = 0.2
 #     ramp_increments = 4          # step 0: activation 0 -> value with the geometry held
 #     matrix_continuation = 1.0    # > 1: muscle G1, G2 start that many times stiffer in step 0
+#     ramp_stabilisation = 0.0     # > 0: viscous stabilisation (zeta) of step 0 only
 #
 #     [muscles.rectus_femoris]
 #     builtin = "rectus_femoris"   # or surface = "my_rf.stl" with origin_m, insertion_m, elements
@@ -483,6 +498,9 @@ class KneeCase:
     #: F times larger while the activation ramps (first half of step 0) and relax geometrically to
     #: their values over its second half, activation held (see femuscle.knee.assemble)
     matrix_continuation: float = 1.0
+    #: [activation] ramp_stabilisation: viscous stabilisation zeta of step 0 only (0 = off; the
+    #: solver's own ``stabilisation`` applies to the other steps); its end state is relaxed
+    ramp_stabilisation: float = 0.0
 
     def muscle(self, name: str) -> KneeMuscleSpec:
         return next(m for m in self.muscles if m.name == name)
@@ -639,6 +657,9 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
         raise ar.fail("value", f"activation must be in [0, 1], got {activation}")
     ramp_n = _positive_int(ar, "ramp_increments", 4)
     cont = ar.get("matrix_continuation", float, 1.0)
+    ramp_stab = ar.get("ramp_stabilisation", float, 0.0)
+    if not (ramp_stab >= 0.0 and ramp_stab != float("inf")):
+        raise ar.fail("ramp_stabilisation", f"expected a number >= 0 (0 = off), got {ramp_stab}")
     if not (cont >= 1.0 and cont != float("inf")):
         raise ar.fail("matrix_continuation", f"expected a factor >= 1 (1 = off), got {cont}")
     ar.finish()
@@ -711,6 +732,7 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
             if k not in SOLVER_KEYS:
                 raise sr_.fail(k, f"unknown solver setting{_suggest(k, SOLVER_KEYS)}")
             solver[k] = sr_.get(k, SOLVER_KEYS[k])
+        _check_solver(sr_, solver)
     out_r = top.table("output", None) or _Reader(path, {}, "output")
     output = {"bones": out_r.get("bones", bool, True), "fibres": out_r.get("fibres", bool, True),
               "centreline_vertices": out_r.get("centreline_vertices", int, 60)}
@@ -721,4 +743,4 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
     return KneeCase(path=path, knee=knee, activation=activation, ramp_increments=ramp_n, muscles=muscles,
                     bones=tuple(bones), attachments=tuple(attachments), contact=tuple(contacts), solver=solver,
                     formulation=formulation, volumetric_stabilisation=beta, threads=threads, output=output,
-                    notes=notes, raw=data, matrix_continuation=cont)
+                    notes=notes, raw=data, matrix_continuation=cont, ramp_stabilisation=ramp_stab)

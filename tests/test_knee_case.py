@@ -58,6 +58,9 @@ BAD = [
     (("end_deg = 100.0", "end_degs = 100.0"), "knee.end_degs", "did you mean 'end_deg'"),
     (('law = "blemker_muscle"', 'law = "blemker_muscle"\nsigma_mx = 1.0'), "materials.muscle.sigma_mx", "did you mean 'sigma_max'"),
     (('body = "patella"', 'body = "patela"'), "attachments[1].body", "patella"),
+    (("max_iter = 40", "max_iter = 40\nstabilisation = -0.1"), "solver.stabilisation", "must be >= 0"),
+    (("value = 0.2", "value = 0.2\nramp_stabilisation = -1.0"), "activation.ramp_stabilisation", ">= 0"),
+    (("max_iter = 40", 'max_iter = 40\nstabilise_about = "previous"'), "solver.stabilise_about", "'predictor' or 'last'"),
 ]
 
 

@@ -198,3 +198,45 @@ def test_step_ends_are_relaxed_to_static_equilibrium():
         R, *_ = solver._evaluate(r.u.reshape(-1), r.time, np.zeros(pb.model.mesh.n_elements), False)
         assert np.linalg.norm(R[solver.free]) < 1e-6 * load
     assert np.all(_q(ends[0], top, well) > 0.9)
+
+
+def test_a_step_of_its_own_can_be_stabilised():
+    # the solver setting is off; only the step with the snap carries a stabilisation of its own
+    steps = [Step(1.0, dt=0.1, dt_min=1e-4, stabilisation=1.0), Step(1.5, dt=0.25)]
+    pb, top, well = _problem()
+    solver = NewtonSolver(pb, SolverSettings(progress=False, max_iter=30))
+    res = solver.solve(steps)
+    assert res[-1].time == pytest.approx(1.5)
+    assert np.all(_q(res[-1], top, well) > 0.9)
+    # the second step is undamped: no damping force is booked after the first step's end
+    assert all("stabilisation_force" not in r.term_summary for r in res if r.time > 1.0 + 1e-12)
+    with pytest.raises(ParameterError, match="stabilisation must be >= 0"):
+        NewtonSolver(_problem()[0], SolverSettings(progress=False)).solve([Step(1.0, stabilisation=-1.0)])
+
+
+class _WildPredictor(NewtonSolver):
+    """The predictor's linear solve returns 10^4 times its answer (as a near-singular tangent would)."""
+
+    def _increment(self, u_n, t_n, t1, hold_dt=None):
+        self._wild = True
+        return super()._increment(u_n, t_n, t1, hold_dt)
+
+    def _solve(self, data, Kterm, rhs_f):
+        x = super()._solve(data, Kterm, rhs_f)
+        if getattr(self, "_wild", False):
+            self._wild = False
+            return 1e4 * x
+        return x
+
+
+def test_a_wild_predictor_is_discarded_and_newton_still_converges():
+    steps = [Step(1.0, dt=0.5, dt_max=0.5)]
+    ref = NewtonSolver(_stretch_problem(), SolverSettings(progress=False)).solve(steps)[-1].u
+    msgs: list[str] = []
+    res = _WildPredictor(_stretch_problem(), SolverSettings(progress=False), log=msgs.append).solve(steps)
+    assert sum("predictor discarded" in m for m in msgs) >= 2  # every increment (and its cut-backs)
+    np.testing.assert_allclose(res[-1].u, ref, atol=1e-9 * np.abs(ref).max())
+    # and a plain predictor is kept (the bound does not fire on a smooth path)
+    msgs.clear()
+    NewtonSolver(_stretch_problem(), SolverSettings(progress=False), log=msgs.append).solve(steps)
+    assert not any("predictor discarded" in m for m in msgs)

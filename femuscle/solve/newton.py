@@ -74,8 +74,10 @@ class SolverSettings:
     #: STABILIZE; default) or "predictor" (the increment's predicted state: no drag on driven
     #: motion, but a poor prediction on a large increment is then held; docs/knee.md)
     stabilise_about: str = "last"
-    #: re-solve the last increment of every step without damping (a static end state)
+    #: re-solve the last increment of every step without damping (a static end state), after up
+    #: to ``relax_holds`` damped increments at the held load when that fails at once
     relax_at_step_end: bool = True
+    relax_holds: int = 30
     linear_solver: str = "auto"
     progress: bool = True
 
@@ -90,6 +92,8 @@ class SolverSettings:
         if self.stabilise_about not in ("predictor", "last"):
             raise ParameterError(f"solver setting stabilise_about must be 'predictor' or 'last', got "
                                  f"{self.stabilise_about!r}")
+        if self.relax_holds < 0:
+            raise ParameterError(f"solver setting relax_holds must be >= 0, got {self.relax_holds}")
         if self.stabilise_after < 0:
             raise ParameterError(f"solver setting stabilise_after must be >= 0, got {self.stabilise_after}")
         if self.max_iter < 1 or self.max_cutbacks < 0:
@@ -143,15 +147,12 @@ class NewtonSolver:
         self.results: list[StepResult] = []
         self._stab = None
         self._stab_on = False
+        self._zeta_on = False  # the current step is damped
         self._dt_ref = 1.0
         self._cutbacks = 0
         self._size = float(np.ptp(self.model.mesh.nodes, axis=0).max()) if self.model.n_nodes else 1.0
         if self.settings.stabilisation > 0:
-            from femuscle.solve.stabilisation import ViscousStabilisation, nodal_damping_weights
-
-            w = np.repeat(nodal_damping_weights(self.model.mesh, self.model.params[self.model.mat_of_elem, 0]), 3)
-            w[problem.fixed_dofs] = 0.0
-            self._stab = ViscousStabilisation(w, self.settings.stabilisation)
+            self._stabiliser(self.settings.stabilisation)
 
     # -- small helpers -------------------------------------------------------------------
     def log(self, msg: str) -> None:
@@ -227,7 +228,9 @@ class NewtonSolver:
         if p is not None:
             self.model.params[...] = p
 
-    def _increment(self, u_n: np.ndarray, t_n: float, t1: float):
+    def _increment(self, u_n: np.ndarray, t_n: float, t1: float, hold_dt: float | None = None):
+        """One increment t_n -> t1 from the converged u_n; ``hold_dt``: a damped increment at a held
+        load (t_n == t1) with that pseudo increment (relaxation towards static equilibrium)."""
         s = self.settings
         pb = self.problem
         self._apply_params(t1)
@@ -241,11 +244,14 @@ class NewtonSolver:
         x_pos = self.model.mesh.nodes + u_n.reshape(-1, 3)
         for term in pb.terms:
             term.begin_step(x_pos, t1)
-        damped = self._stab is not None and t1 > t_n and self._cutbacks >= s.stabilise_after
-        about_last = s.stabilise_about == "last"
+        if hold_dt is not None:
+            damped, about_last, dt_eff = self._stab is not None, True, float(hold_dt)
+        else:
+            damped = self._zeta_on and t1 > t_n and self._cutbacks >= s.stabilise_after
+            about_last, dt_eff = s.stabilise_about == "last", t1 - t_n
         self._stab_on = damped and about_last
         if self._stab_on:
-            self._stab.begin(x_pos, t1 - t_n, self._dt_ref)
+            self._stab.begin(x_pos, dt_eff, self._dt_ref)
         history: list[float] = []
         atol = s.atol + self.model.force_roundoff
         if free.size == 0:
@@ -281,7 +287,7 @@ class NewtonSolver:
             # it only at second order in the increment, so the damping force vanishes with dt
             # there instead of dragging on the motion the boundary drives
             self._stab_on = True
-            self._stab.begin(self.model.mesh.nodes + u.reshape(-1, 3), t1 - t_n, self._dt_ref)
+            self._stab.begin(self.model.mesh.nodes + u.reshape(-1, 3), dt_eff, self._dt_ref)
         R, data, Kt, en, jmin = self._evaluate(u, t1, act, True)
         if jmin <= 0.0:
             raise _Increment(f"element inverted by the boundary increment (min J {jmin:.3g})")
@@ -333,17 +339,55 @@ class NewtonSolver:
             history.append(r_norm)
             self.log(f"    iter {it:2d}  |R| {r_norm:.3e} N  |du| {np.linalg.norm(du_f):.3e} m  minJ {jmin:.4f}")
 
-    def _relax(self, u, t, iters, hist, info):
+    def _stabiliser(self, zeta: float):
+        """The damping term (built once: its weights follow the reference mesh) set to zeta."""
+        if self._stab is None:
+            from femuscle.solve.stabilisation import ViscousStabilisation, nodal_damping_weights
+
+            w = np.repeat(nodal_damping_weights(self.model.mesh, self.model.params[self.model.mat_of_elem, 0]), 3)
+            w[self.problem.fixed_dofs] = 0.0
+            self._stab = ViscousStabilisation(w, zeta)
+        else:
+            self._stab.zeta = float(zeta)
+        return self._stab
+
+    def _relax(self, u, t, iters, hist, info, dt_last: float):
         """The damped state at the end of a step re-solved without damping (the load held at t),
-        so that step ends (e.g. the activated reference state) are static equilibria; when that
-        fails the damped state is kept and the log says so."""
-        try:
-            u_rel, it2, h2, _ = self._increment(u, t, t)  # t_n == t1: no damping
-        except (_Increment, LinearSolverError) as exc:
-            self.log(f"  the damped end-of-step state could not be relaxed to static equilibrium: {exc}")
-            return u, iters, hist, info
-        self.log(f"  relaxed to static equilibrium at the end of the step ({it2} iterations without damping)")
-        return u_rel, iters + it2, hist + h2, dict(info, stabilisation_force=0.0)
+        so that step ends (e.g. the activated reference state) are static equilibria. When the
+        undamped solve fails from the damped state (still far from rest), damped increments at the
+        held load (pseudo increment = the step's last one, halved when a held increment fails)
+        let it settle first, up to ``relax_holds`` of them, with an undamped attempt after every
+        fifth; when all fail the damped state is kept and the log says so."""
+        s = self.settings
+        holds = 0
+        hold_dt = float(dt_last)
+        while True:
+            try:
+                u_rel, it2, h2, _ = self._increment(u, t, t)  # t_n == t1: no damping
+            except (_Increment, LinearSolverError) as exc:
+                reason = str(exc)
+            else:
+                self.log(f"  relaxed to static equilibrium at the end of the step ({holds} damped holds, "
+                         f"{it2} iterations without damping)")
+                return u_rel, iters + it2, hist + h2, dict(info, stabilisation_force=0.0)
+            if holds >= s.relax_holds:
+                self.log(f"  the damped end-of-step state could not be relaxed to static equilibrium: {reason}")
+                return u, iters, hist, info
+            for _ in range(5):
+                for _cut in range(6):
+                    try:
+                        u_h, it2, h2, _ = self._increment(u, t, t, hold_dt=hold_dt)
+                        break
+                    except (_Increment, LinearSolverError) as exc:
+                        reason = str(exc)
+                        hold_dt *= 0.5
+                else:
+                    self.log(f"  the damped end-of-step state could not be relaxed (a held increment failed: {reason})")
+                    return u, iters, hist, info
+                holds += 1
+                u, iters, hist = u_h, iters + it2, hist + h2
+                info = self._stab.accept(self.model.mesh.nodes + u.reshape(-1, 3))
+                self.log(f"  held increment {holds}: damping force {info['stabilisation_force']:.3e} N")
 
     def _line_search_inversion(self, u0, step, t, act):
         """Predictor: the prescribed part of ``step`` is applied in full; its free part is scaled
@@ -460,6 +504,12 @@ class NewtonSolver:
                 dt_min = step.dt_min or span * 1e-4
                 dt_max = step.dt_max or span
                 self._dt_ref = dt
+                zeta = s.stabilisation if step.stabilisation is None else float(step.stabilisation)
+                if not (np.isfinite(zeta) and zeta >= 0):
+                    raise ParameterError(f"step {step.name!r}: stabilisation must be >= 0, got {zeta}")
+                self._zeta_on = zeta > 0
+                if self._zeta_on:
+                    self._stabiliser(zeta)
                 cutbacks = 0
                 while t < step.end_time - 1e-12 * max(1.0, abs(step.end_time)):
                     t1 = min(t + dt, step.end_time)
@@ -486,7 +536,7 @@ class NewtonSolver:
                     if self._stab_on:
                         info = self._stab.accept(model.mesh.nodes + u_new.reshape(-1, 3))
                         if s.relax_at_step_end and t1 >= step.end_time - 1e-12 * max(1.0, abs(step.end_time)):
-                            u_new, iters, hist, info = self._relax(u_new, t1, iters, hist, info)
+                            u_new, iters, hist, info = self._relax(u_new, t1, iters, hist, info, t1 - t)
                     t, u = t1, u_new
                     index += 1
                     act_now = act

@@ -66,7 +66,8 @@ class Step:
     """A load step: the load parameter runs from the previous step's end to ``end_time``.
 
     ``dt`` is the initial increment, ``dt_min`` the smallest allowed after cut-backs and
-    ``dt_max`` the largest after growth (default: the whole step).
+    ``dt_max`` the largest after growth (default: the whole step). ``stabilisation``: the viscous
+    stabilisation zeta of this step (None: the solver setting's).
     """
 
     end_time: float
@@ -74,6 +75,7 @@ class Step:
     dt_min: float | None = None
     dt_max: float | None = None
     name: str = ""
+    stabilisation: float | None = None
 
 
 @dataclass
