@@ -123,37 +123,43 @@ def blend_gap(x, cand, vertices, vnormals, vcurv, h, r):
     smoothing (tangential) radius, r (m) the normal reach.
     Returns (ok, g, grad (3,), hess (3, 3)); ok is False when no vertex has weight.
     """
+    # work arrays allocated once per point, not per candidate vertex (this kernel is the hot loop
+    # of muscle-on-bone contact: tens of candidates per slave node)
     a_sum = 0.0
     b_sum = 0.0
     ga = np.zeros(3)
     gb = np.zeros(3)
     ha = np.zeros((3, 3))
     hb = np.zeros((3, 3))
-    gs = np.zeros(3)
+    gs = np.empty(3)
+    u = np.empty(3)
+    gza = np.empty(3)
+    gzb = np.empty(3)
+    gw = np.empty(3)
     ih2 = 1.0 / (h * h)
     ir2 = 1.0 / (r * r)
     for c in range(cand.size):
         i = cand[c]
-        u = x - vertices[i]
-        nv = vnormals[i]
-        cm = vcurv[i]
-        un = u[0] * nv[0] + u[1] * nv[1] + u[2] * nv[2]
+        for k in range(3):
+            u[k] = x[k] - vertices[i, k]
+        un = u[0] * vnormals[i, 0] + u[1] * vnormals[i, 1] + u[2] * vnormals[i, 2]
         t2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2] - un * un
         fa, da, dda = _wend(t2 * ih2)
         if fa == 0.0:
             continue
         s = un
         for k in range(3):
-            cu = cm[k, 0] * u[0] + cm[k, 1] * u[1] + cm[k, 2] * u[2]
+            cu = vcurv[i, k, 0] * u[0] + vcurv[i, k, 1] * u[1] + vcurv[i, k, 2] * u[2]
             s += 0.5 * u[k] * cu
-            gs[k] = nv[k] + cu  # grad s; hess s = C
+            gs[k] = vnormals[i, k] + cu  # grad s; hess s = C
         fb, db, ddb = _wend(s * s * ir2)
         if fb == 0.0:
             continue
         w = fa * fb
-        gza = 2.0 * ih2 * (u - un * nv)  # grad of t^2/h^2
-        gzb = 2.0 * ir2 * s * gs  # grad of s^2/r^2
-        gw = da * fb * gza + fa * db * gzb
+        for k in range(3):
+            gza[k] = 2.0 * ih2 * (u[k] - un * vnormals[i, k])  # grad of t^2/h^2
+            gzb[k] = 2.0 * ir2 * s * gs[k]  # grad of s^2/r^2
+            gw[k] = da * fb * gza[k] + fa * db * gzb[k]
         a_sum += w * s
         b_sum += w
         for k in range(3):
@@ -161,12 +167,12 @@ def blend_gap(x, cand, vertices, vnormals, vcurv, h, r):
             gb[k] += gw[k]
         for k in range(3):
             for l in range(3):
-                pkl = ((1.0 if k == l else 0.0) - nv[k] * nv[l]) * 2.0 * ih2
-                bkl = 2.0 * ir2 * (gs[k] * gs[l] + s * cm[k, l])
+                pkl = ((1.0 if k == l else 0.0) - vnormals[i, k] * vnormals[i, l]) * 2.0 * ih2
+                bkl = 2.0 * ir2 * (gs[k] * gs[l] + s * vcurv[i, k, l])
                 hw = (dda * fb * gza[k] * gza[l] + fa * ddb * gzb[k] * gzb[l]
                       + da * db * (gza[k] * gzb[l] + gzb[k] * gza[l])
                       + da * fb * pkl + fa * db * bkl)
-                ha[k, l] += hw * s + gw[k] * gs[l] + gs[k] * gw[l] + w * cm[k, l]
+                ha[k, l] += hw * s + gw[k] * gs[l] + gs[k] * gw[l] + w * vcurv[i, k, l]
                 hb[k, l] += hw
     if b_sum <= 1e-12:
         return False, 0.0, np.zeros(3), np.zeros((3, 3))
@@ -179,17 +185,18 @@ def blend_gap(x, cand, vertices, vnormals, vcurv, h, r):
     return True, g, grad, hess
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, parallel=True)
 def blend_pairs(xb, cand_ptr, cand_idx, vertices, vnormals, vcurv, h, r):
     """:func:`blend_gap` of every body-frame point xb (n, 3) over its candidate vertices (CSR).
 
-    Returns g (n,), grad (n, 3), hess (n, 3, 3), valid (n,)."""
+    Returns g (n,), grad (n, 3), hess (n, 3, 3), valid (n,). Points are independent: the loop
+    runs on numba's threads (results do not depend on their number)."""
     n = xb.shape[0]
     g = np.zeros(n)
     grad = np.zeros((n, 3))
     hess = np.zeros((n, 3, 3))
     valid = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
+    for i in nb.prange(n):
         if cand_ptr[i + 1] == cand_ptr[i]:
             continue
         ok, gg, gr, hs = blend_gap(xb[i], cand_idx[cand_ptr[i]:cand_ptr[i + 1]], vertices,
