@@ -240,3 +240,19 @@ def test_a_wild_predictor_is_discarded_and_newton_still_converges():
     msgs.clear()
     NewtonSolver(_stretch_problem(), SolverSettings(progress=False), log=msgs.append).solve(steps)
     assert not any("predictor discarded" in m for m in msgs)
+
+
+def test_held_increments_settle_a_state_the_direct_solve_cannot_relax():
+    # the step ends just past the snap; with max_iter = 2 the undamped solve from the damped state
+    # fails, so damped increments at the held load must settle it first
+    steps = [Step(0.5, dt=0.1, dt_min=1e-5)]
+    pb, top, well = _problem()
+    direct = NewtonSolver(pb, SolverSettings(progress=False, max_iter=6, stabilisation=1.0)).solve(steps)[-1]
+    pb, top, well = _problem()
+    msgs: list[str] = []
+    held = NewtonSolver(pb, SolverSettings(progress=False, max_iter=2, stabilisation=1.0), log=msgs.append).solve(steps)[-1]
+    relaxed = [m for m in msgs if "relaxed to static equilibrium" in m]
+    assert relaxed and " 0 damped holds" not in relaxed[-1]
+    assert held.term_summary["stabilisation_force"] == 0.0
+    np.testing.assert_allclose(held.u, direct.u, atol=1e-9 * np.abs(direct.u).max())
+    assert np.all(_q(held, top, well) > 0.9)

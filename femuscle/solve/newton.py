@@ -355,8 +355,8 @@ class NewtonSolver:
         """The damped state at the end of a step re-solved without damping (the load held at t),
         so that step ends (e.g. the activated reference state) are static equilibria. When the
         undamped solve fails from the damped state (still far from rest), damped increments at the
-        held load (pseudo increment = the step's last one, halved when a held increment fails)
-        let it settle first, up to ``relax_holds`` of them, with an undamped attempt after every
+        held load (pseudo increment: the step's last one, doubled after each held increment up to
+        the step's nominal one, halved when one fails) let it settle first, up to ``relax_holds`` of them, with an undamped attempt after every
         fifth; when all fail the damped state is kept and the log says so."""
         s = self.settings
         holds = 0
@@ -385,6 +385,7 @@ class NewtonSolver:
                     self.log(f"  the damped end-of-step state could not be relaxed (a held increment failed: {reason})")
                     return u, iters, hist, info
                 holds += 1
+                hold_dt = min(2.0 * hold_dt, self._dt_ref)  # weaker damping as the state settles
                 u, iters, hist = u_h, iters + it2, hist + h2
                 info = self._stab.accept(self.model.mesh.nodes + u.reshape(-1, 3))
                 self.log(f"  held increment {holds}: damping force {info['stabilisation_force']:.3e} N")
