@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -563,15 +564,11 @@ def export_knee(case, out: str | os.PathLike, title: str | None = None, contact_
     activation as femuscle does but keeps the muscles' G1, G2 at the case's values throughout.
     Neither is the solver's viscous ``stabilisation`` (warning too)."""
     if getattr(case, "matrix_continuation", 1.0) > 1.0:
-        import warnings
-
         warnings.warn(f"{case.path}: matrix_continuation = {case.matrix_continuation:g} is not exported: the FEBio "
                       "file keeps G1, G2 at the case's values during the activation ramp", stacklevel=2)
     zeta = max(float(getattr(case, "solver", {}).get("stabilisation", 0.0)),
                float(getattr(case, "ramp_stabilisation", 0.0)))
     if zeta > 0.0:
-        import warnings
-
         warnings.warn(f"{case.path}: viscous stabilisation (zeta = {zeta:g}) is not exported: the FEBio file is "
                       "a plain quasi-static analysis", stacklevel=2)
     kp, bodies, contacts, times = knee_export_data(case)

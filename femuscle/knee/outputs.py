@@ -169,10 +169,9 @@ class KneeOutputs:
             for k in [k for k in fl if int(k) >= idx]:
                 del fl[k]
             fl[str(idx)] = b.fibres.lengths(x).tolist()
-        self._forces(res, solver, knee, x)
+        f_muscle = self._forces(res, solver, knee, x)
         g = res.gauss
         f_stab = float(res.term_summary.get("stabilisation_force", 0.0))
-        f_muscle = sum(r[7] for r in self.force_rows if r[0] == idx and r[3].endswith("insertion"))
         self.states.append({
             "step": idx, "load": float(res.time), "knee_flexion_deg": knee, "iterations": int(res.iterations),
             "theta_min": float(g["theta"].min()), "theta_max": float(g["theta"].max()),
@@ -220,9 +219,12 @@ class KneeOutputs:
             f += term.evaluate(x, res.time)[1]
         return f.reshape(-1, 3)
 
-    def _forces(self, res, solver, knee: float, x: np.ndarray) -> None:
+    def _forces(self, res, solver, knee: float, x: np.ndarray) -> float:
+        """Append this state's attachment forces and moments; returns the sum of the insertion
+        force magnitudes (N)."""
         kp = self.kp
         fn = self._nodal_reactions(res)
+        insertion = 0.0
         dtheta_dt = np.pi / 180.0  # the load parameter advances 1 per degree of flexion
         for label, (muscle, body) in kp.attachment_labels.items():
             nodes, x0 = kp.bodies[body].regions[label]
@@ -235,6 +237,9 @@ class KneeOutputs:
                 moment = float(np.sum(f * v))
             self.force_rows.append([res.index, knee, muscle, label, *map(float, total),
                                     float(np.linalg.norm(total)), moment])
+            if label.endswith("insertion"):
+                insertion += float(np.linalg.norm(total))
+        return insertion
 
     def _write_tables(self) -> None:
         buf = io.StringIO()

@@ -512,7 +512,8 @@ class NewtonSolver:
                 if self._zeta_on:
                     self._stabiliser(zeta)
                 cutbacks = 0
-                while t < step.end_time - 1e-12 * max(1.0, abs(step.end_time)):
+                t_end = step.end_time - 1e-12 * max(1.0, abs(step.end_time))  # reached from here on
+                while t < t_end:
                     t1 = min(t + dt, step.end_time)
                     if step.end_time - t1 < 1e-9 * span:
                         t1 = step.end_time
@@ -536,7 +537,7 @@ class NewtonSolver:
                     info = None
                     if self._stab_on:
                         info = self._stab.accept(model.mesh.nodes + u_new.reshape(-1, 3))
-                        if s.relax_at_step_end and t1 >= step.end_time - 1e-12 * max(1.0, abs(step.end_time)):
+                        if s.relax_at_step_end and t1 >= t_end:
                             u_new, iters, hist, info = self._relax(u_new, t1, iters, hist, info, t1 - t)
                     t, u = t1, u_new
                     index += 1

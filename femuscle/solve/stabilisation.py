@@ -1,8 +1,7 @@
 """Viscous (pseudo-dynamic) stabilisation of a quasi-static solve.
 
 A quasi-static path can reach a limit point where the equilibrium the solver follows ceases to
-exist: e.g. a frictionless, tensioned muscle lying on the convex crest of another slides off it
-sideways. Past it the static problem has no nearby solution and every increment fails, however
+exist (a snap-through, a buckling mode, a band slipping off a convex support). Past it the static problem has no nearby solution and every increment fails, however
 small. The standard remedy in implicit codes (Abaqus' ``*STATIC, STABILIZE``: volume-proportional
 damping with a dissipated-energy check) adds a viscous force against the motion within an
 increment,
@@ -67,7 +66,6 @@ class ViscousStabilisation:
         self._x_n: np.ndarray | None = None
         self._k = 0.0  # zeta dt_ref / dt of the current increment
         self.work = 0.0  # J, dissipated by the accepted increments
-        self.last_force = 0.0  # N, norm of the damping force at the last accepted state
 
     def begin(self, x_n: np.ndarray, dt: float, dt_ref: float) -> None:
         """Start an increment of size dt (load units) damped about the positions x_n (N, 3) m."""
@@ -94,5 +92,4 @@ class ViscousStabilisation:
         c, d = self._c(), self._d(x)
         # backward Euler: the force at the end of the increment times the motion within it
         self.work += float(c @ (d * d))
-        self.last_force = float(np.linalg.norm(c * d))
-        return {"stabilisation_force": self.last_force, "stabilisation_work": self.work}
+        return {"stabilisation_force": float(np.linalg.norm(c * d)), "stabilisation_work": self.work}
