@@ -183,7 +183,8 @@ SOLVER_KEYS = {"rtol": float, "etol": float, "dtol": float, "atol": float, "max_
                "line_search": bool, "max_cutbacks": int, "opt_iter": int, "growth": float,
                "predictor": bool, "linear_solver": str, "stabilisation": float,
                "stabilise_after": int, "stabilise_about": str, "relax_at_step_end": bool,
-               "relax_holds": int}
+               "relax_holds": int, "ls_energy": bool, "inertia_correction": bool,
+               "inertia_delta0": float}
 
 
 def _check_solver(reader: "_Reader", solver: dict) -> None:

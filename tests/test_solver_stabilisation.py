@@ -125,7 +125,9 @@ def test_limit_point_stops_plain_newton_and_the_stabilised_solve_passes_and_rela
     steps = [Step(1.0, dt=0.1, dt_min=1e-4), Step(3.0, dt=0.25, dt_max=0.25)]  # load, then held
     pb, top, well = _problem()
     with pytest.raises(ConvergenceError) as info:
-        NewtonSolver(pb, SolverSettings(progress=False, max_iter=30)).solve(steps)
+        # plain Newton (no inertia correction: it would walk over the fold into the right well)
+        NewtonSolver(pb, SolverSettings(progress=False, max_iter=30, inertia_correction=False,
+                                        ls_energy=False)).solve(steps)
     last = info.value.last_converged
     assert last is not None and last.time < 0.7
     assert np.all(_q(last, top, well) < 0.0)  # still in the left well when the branch ended
@@ -221,8 +223,8 @@ class _WildPredictor(NewtonSolver):
         self._wild = True
         return super()._increment(u_n, t_n, t1, hold_dt)
 
-    def _solve(self, data, Kterm, rhs_f):
-        x = super()._solve(data, Kterm, rhs_f)
+    def _solve(self, data, Kterm, rhs_f, correct_inertia=False):
+        x = super()._solve(data, Kterm, rhs_f, correct_inertia)
         if getattr(self, "_wild", False):
             self._wild = False
             return 1e4 * x

@@ -57,6 +57,16 @@ class SolverSettings:
     line_search: bool = True
     ls_tol: float = 0.9  # accept eta = 1 when |s(1)| <= ls_tol |s(0)|
     ls_max: int = 6
+    #: line-search trials must also lower the energy (Armijo); see NewtonSolver._line_search
+    ls_energy: bool = False
+    #: factorise K + delta |diag K| where K has negative eigenvalues (PARDISO's inertia; no
+    #: effect with the SciPy fallback, which reports none); see NewtonSolver._solve. delta
+    #: starts at inertia_delta0 and grows x10. Off by default: it makes Newton look for a
+    #: minimum of the discrete energy, and with the seed's law the Q1P0 element has spurious
+    #: minima (intra-element volume modes) below states that plain Newton finds as saddles
+    #: (tests/test_solver_inertia.py, docs/knee.md)
+    inertia_correction: bool = False
+    inertia_delta0: float = 1e-6
     max_cutbacks: int = 8
     opt_iter: int = 6
     growth: float = 1.5
@@ -84,7 +94,7 @@ class SolverSettings:
     def __post_init__(self) -> None:
         if self.atol < 0:
             raise ParameterError(f"solver setting atol must be >= 0, got {self.atol}")
-        for name in ("rtol", "etol", "dtol", "growth", "predictor_bound"):
+        for name in ("rtol", "etol", "dtol", "growth", "predictor_bound", "inertia_delta0"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"solver setting {name} must be positive, got {getattr(self, name)}")
         if not (np.isfinite(self.stabilisation) and self.stabilisation >= 0):
@@ -143,6 +153,7 @@ class NewtonSolver:
         self._data = np.zeros(self.pattern.nnz)
         self._fint = np.zeros(self.model.n_dofs)
         self._kv = np.zeros(self.model.n_dofs)
+        self.last_correction: tuple[int, float] | None = None
         self.timings = {"assembly": 0.0, "factorize": 0.0, "solve": 0.0, "n_assembly": 0, "n_factorize": 0}
         self.results: list[StepResult] = []
         self._stab = None
@@ -205,11 +216,35 @@ class NewtonSolver:
             A.sort_indices()
         return A
 
-    def _solve(self, data, Kterm, rhs_f: np.ndarray) -> np.ndarray:
+    def _solve(self, data, Kterm, rhs_f: np.ndarray, correct_inertia: bool = False) -> np.ndarray:
+        """Solve K du = rhs on the free dofs. ``correct_inertia`` (setting ``inertia_correction``,
+        PARDISO only): when the factorised tangent has negative eigenvalues, K + delta |diag K|
+        is factorised instead, delta growing x10 from ``inertia_delta0`` until the inertia is
+        positive (IPOPT's inertia correction, Wachter & Biegler 2006): the step is then a descent
+        direction of the energy, so Newton heads for a stable equilibrium instead of a saddle;
+        where K is positive definite (near a stable solution) the step is Newton's own."""
         A = self._matrix(data, Kterm)
         t0 = _time.perf_counter()
         try:
             self.linear.factorize(A)
+            inertia = getattr(self.linear, "inertia", None)
+            if correct_inertia and inertia is not None and inertia[1] > 0:
+                # the shift goes onto A's own diagonal entries (same pattern: PARDISO's
+                # symbolic analysis is reused)
+                rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
+                pos = np.nonzero(A.indices == rows)[0]
+                d = np.abs(A.data[pos])
+                delta = self.settings.inertia_delta0
+                neg0 = inertia[1]
+                while True:
+                    Ash = A.copy()
+                    Ash.data[pos] += delta * d
+                    self.linear.factorize(Ash)
+                    self.timings["n_factorize"] += 1
+                    if self.linear.inertia[1] == 0 or delta >= 1e3:
+                        break
+                    delta *= 10.0
+                self.last_correction = (neg0, delta)
         except LinearSolverError as exc:
             raise _Increment(str(exc)) from exc
         t1 = _time.perf_counter()
@@ -330,14 +365,23 @@ class NewtonSolver:
             if it - it_pass >= s.max_iter:
                 raise _Increment(f"no convergence in {s.max_iter} iterations (residual {r_norm:.3e} N)")
             it += 1
-            du_f = self._solve(data, Kt, -R[free])
+            self.last_correction = None
+            du_f = self._solve(data, Kt, -R[free], correct_inertia=s.inertia_correction)
             if e_ref is None:
                 e_ref = abs(float(du_f @ R[free])) or 1.0
-            u, R, data, Kt, jmin, du_f = self._line_search(u, du_f, R, t1, act)
+            full_norm = float(np.linalg.norm(du_f))
+            inertia = getattr(self.linear, "inertia", None)
+            neg = f"  neg.eig {inertia[1]}" if inertia is not None and inertia[1] > 0 else ""
+            if self.last_correction is not None:
+                neg = f"  neg.eig {self.last_correction[0]} (corrected, delta {self.last_correction[1]:.0e})"
+            u, R, data, Kt, jmin, du_f, en = self._line_search(u, du_f, R, t1, act, en)
             last_du = du_f
             r_norm = float(np.linalg.norm(R[free]))
             history.append(r_norm)
-            self.log(f"    iter {it:2d}  |R| {r_norm:.3e} N  |du| {np.linalg.norm(du_f):.3e} m  minJ {jmin:.4f}")
+            du_norm = float(np.linalg.norm(du_f))
+            # eta: the line-search factor (the step taken over Newton's full step)
+            self.log(f"    iter {it:2d}  |R| {r_norm:.3e} N  |du| {du_norm:.3e} m  "
+                     f"eta {du_norm / full_norm if full_norm > 0.0 else 1.0:.3g}  minJ {jmin:.4f}{neg}")
 
     def _stabiliser(self, zeta: float):
         """The damping term (built once: its weights follow the reference mesh) set to zeta."""
@@ -404,19 +448,27 @@ class NewtonSolver:
             eta *= 0.5
         raise _Increment("the boundary increment inverts elements whatever the free nodes do")
 
-    def _line_search(self, u, du_f, R, t, act):
+    def _line_search(self, u, du_f, R, t, act, e0: float):
         """Line search along du on s(eta) = du . R(u + eta du); returns the accepted state.
 
         eta = 1 is kept when |s(1)| <= ls_tol |s(0)| (always the case near the solution, so the
         quadratic rate is untouched); otherwise secant steps towards the root of s, and halving
-        while any Gauss point inverts."""
+        while any Gauss point inverts. With ``ls_energy`` a trial must also lower the energy by
+        the Armijo amount (E(eta) <= E(0) + 1e-4 eta s(0), up to the energy's round-off): a
+        root of s on a non-convex path can lie past an energy barrier (a jump into another
+        well), which the test on s alone accepts."""
         s = self.settings
         free = self.free
         s0 = float(du_f @ R[free])
         eta = 1.0
         best_eta = None
         last_valid = False
-        for k in range(s.ls_max + 1):
+        # allowance for the energy's round-off (a sum over all elements and terms)
+        e_tol = 1e-10 * abs(e0) + 1e-14
+        armijo = s.ls_energy and s0 < 0.0
+        uphill = False  # some trial was valid but raised the energy
+        # trials that fail the energy test keep halving, up to twice ls_max in all
+        for k in range(2 * s.ls_max + 1 if armijo else s.ls_max + 1):
             u_try = u.copy()
             u_try[free] += eta * du_f
             R1, data, Kt, en, jmin = self._evaluate(u_try, t, act, True)
@@ -424,12 +476,20 @@ class NewtonSolver:
                 last_valid = False
                 eta *= 0.5
                 continue
+            if armijo and en > e0 + 1e-4 * eta * s0 + e_tol:
+                last_valid, uphill = False, True
+                eta *= 0.5
+                continue
             best_eta, last_valid = eta, True
-            state = (u_try, R1, data, Kt, jmin, eta * du_f)
-            if not s.line_search or k == s.ls_max:
+            state = (u_try, R1, data, Kt, jmin, eta * du_f, en)
+            if not s.line_search or k >= s.ls_max:
                 break
             s1 = float(du_f @ R1[free])
             if abs(s1) <= s.ls_tol * abs(s0):
+                break
+            if armijo and s1 < 0.0:
+                # the energy fell by the Armijo amount and is still falling at eta: a root of s
+                # lies further on, if anywhere (the secant below would halve a steepening descent)
                 break
             denom = s0 - s1
             xi = eta * s0 / denom if denom != 0.0 else -1.0
@@ -440,12 +500,16 @@ class NewtonSolver:
             else:
                 eta = max(xi, 0.1 * eta)
         if best_eta is None:
+            if uphill:
+                # accepting such a step throws the iterate uphill (the residual jumps); a
+                # cut-back is the better way on
+                raise _Increment(f"no line-search trial lowers the energy (down to eta = {2.0 * eta:.1e})")
             raise _Increment("every line-search trial inverts an element (J <= 0)")
         if not last_valid:  # the arrays were overwritten by a rejected trial: rebuild them
             u_try = u.copy()
             u_try[free] += best_eta * du_f
             R1, data, Kt, en, jmin = self._evaluate(u_try, t, act, True)
-            state = (u_try, R1, data, Kt, jmin, best_eta * du_f)
+            state = (u_try, R1, data, Kt, jmin, best_eta * du_f, en)
         return state
 
     # -- the driver ----------------------------------------------------------------------

@@ -1,0 +1,165 @@
+"""Inertia-corrected Newton (SolverSettings.inertia_correction, with the energy line search
+ls_energy): from a state near a hilltop plain Newton converges to the unstable equilibrium (a
+saddle of the energy: the tangent there has negative eigenvalues), the corrected solve walks
+down into the well; on a problem whose tangent stays positive definite the correction changes
+nothing; and its caveat with the seed's law on Q1P0 hex8: the homogeneous uniaxial state (the
+closed form) is a discrete saddle at full activation, and the corrected solve finds a spurious
+lower-energy state with intra-element volume modes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from femuscle.materials import NeoHookean
+from femuscle.mesh.box import box_mesh
+from femuscle.model import Model
+from femuscle.solve.newton import NewtonSolver, SolverSettings
+from femuscle.solve.problem import Dirichlet, Problem, Step
+
+pytest.importorskip("pypardiso")  # the inertia (eigenvalue signs) comes from PARDISO's factorisation
+
+MU = 1000.0  # Pa
+H = 0.01  # m
+
+
+class Hilltop:
+    """A double-well potential on the top nodes' x motion, e = A (q^4/4 - q^2/2) per node with
+    q = (x - X)/S + Q0: the reference sits just right of the hilltop q = 0 (an unstable
+    equilibrium), the wells are at q = +-1. Its curvature at the top, -A/S^2 = -50 N/m per node,
+    beats the block's shear stiffness (~ MU H = 10 N/m)."""
+
+    A = 5e-5  # J
+    S = 1e-3  # m
+    Q0 = 0.05
+
+    def __init__(self, mesh, nodes):
+        self.X = mesh.nodes[nodes, 0].copy()
+        self.nodes = nodes
+        self.n = mesh.n_nodes
+
+    def q(self, x):
+        return (x[self.nodes, 0] - self.X) / self.S + self.Q0
+
+    def evaluate(self, x, time):
+        q = self.q(x)
+        e = float(np.sum(self.A * (q**4 / 4 - q**2 / 2)))
+        r = np.zeros(3 * self.n)
+        r[3 * self.nodes] = self.A * (q**3 - q) / self.S
+        kd = np.zeros(3 * self.n)
+        kd[3 * self.nodes] = self.A * (3 * q**2 - 1) / self.S**2
+        return e, r, sp.diags(kd)
+
+    def begin_step(self, x, time):
+        pass
+
+    def augment(self, x, time):
+        return False
+
+    def commit(self, x, time):
+        pass
+
+    def point_data(self, x):
+        return {}
+
+    def step_summary(self):
+        return {}
+
+
+def _hill_problem():
+    mesh = box_mesh(1, 1, 1, (H, H, H))
+    model = Model(mesh, {"soft": NeoHookean(mu=MU, bulk_modulus=50 * MU)}, "soft")
+    well = Hilltop(mesh, mesh.node_sets["zmax"])
+    return Problem(model, dirichlet=[Dirichlet("zmin", "xyz", 0.0)], activation=0.0, terms=[well]), well
+
+
+def test_plain_newton_lands_on_the_hilltop_and_the_corrected_solve_in_the_well():
+    steps = [Step(1.0, dt=1.0)]
+    pb, well = _hill_problem()
+    plain_settings = SolverSettings(progress=False, linear_solver="pardiso", inertia_correction=False, ls_energy=False)
+    plain = NewtonSolver(pb, plain_settings).solve(steps)[-1]
+    x = pb.model.mesh.nodes + plain.u
+    assert np.all(np.abs(well.q(x)) < 0.05)  # the unstable equilibrium near q = 0 ...
+    assert plain.inertia is not None and plain.inertia[1] > 0  # ... a saddle: negative eigenvalues
+
+    pb, well = _hill_problem()
+    solver = NewtonSolver(pb, SolverSettings(progress=False, linear_solver="pardiso",
+                                             inertia_correction=True, ls_energy=True))
+    res = solver.solve(steps)[-1]
+    x = pb.model.mesh.nodes + res.u
+    assert np.all(well.q(x) > 0.9)  # walked down into the right well
+    assert res.inertia is not None and res.inertia[1] == 0  # a stable equilibrium
+    R, *_ = solver._evaluate(res.u.reshape(-1), 1.0, np.zeros(pb.model.mesh.n_elements), False)
+    assert np.linalg.norm(R[solver.free]) < 1e-6 * well.A / well.S  # converged, not just stopped
+
+
+def _stretch_problem():
+    mesh = box_mesh(2, 2, 4, (0.01, 0.01, 0.03))
+    model = Model(mesh, {"m": NeoHookean(mu=MU, bulk_modulus=100 * MU)}, "m")
+    return Problem(model, dirichlet=[Dirichlet("zmin", "xyz", 0.0),
+                                     Dirichlet("zmax", "xyz", lambda t: (0.002 * t, 0.0, 0.006 * t))],
+                   activation=0.0)
+
+
+def test_correction_is_inactive_where_the_tangent_is_positive_definite():
+    steps = [Step(1.0, dt=0.25, dt_max=0.25)]
+    ref_solver = NewtonSolver(_stretch_problem(), SolverSettings(progress=False, linear_solver="pardiso",
+                                                                 inertia_correction=False))
+    ref = ref_solver.solve(steps)
+    assert all(r.inertia[1] == 0 for r in ref if r.time > 0)  # load 0: the reference, nothing solved
+    got = NewtonSolver(_stretch_problem(), SolverSettings(progress=False, linear_solver="pardiso",
+                                                          inertia_correction=True)).solve(steps)
+    assert [r.iterations for r in got] == [r.iterations for r in ref]
+    np.testing.assert_allclose(got[-1].u, ref[-1].u, rtol=0.0, atol=1e-12 * np.abs(ref[-1].u).max())  # round-off
+
+
+@pytest.mark.parametrize("total,G,negative", [(0.0, 500.0, True), (0.0, 5.0e4, True),
+                                              (1.0, 500.0, False), (1.0, 5.0e4, False)])
+def test_activated_reference_of_the_seed_law_is_a_saddle(total, G, negative):
+    """Why the correction matters for Blemker's law (PHYSICS.md §3, "Known difficulty"): with the
+    fibre term at the isochoric stretch (seed 002) the active stress enters as dev(T a (x) a),
+    a lateral compression T/3 (20 kPa at a = 0.2) that no pressure balances yet in the meshed
+    reference, and the tangent of a block held at both ends has negative eigenvalues there (10
+    at G = 500 Pa, still 1 at G = 50 kPa); with the fibre term at the total stretch
+    (total_fibre_stretch = 1) the active stress is a plain tension and the tangent is positive."""
+    from femuscle.materials import BlemkerMuscle
+
+    mesh = box_mesh(2, 2, 4, (0.01, 0.01, 0.03))
+    model = Model(mesh, {"m": BlemkerMuscle(G1=G, G2=G, total_fibre_stretch=total)}, "m", fibres=(0.0, 0.0, 1.0))
+    pb = Problem(model, dirichlet=[Dirichlet("zmin", "xyz", 0.0), Dirichlet("zmax", "xyz", 0.0)], activation=0.2)
+    solver = NewtonSolver(pb, SolverSettings(progress=False, linear_solver="pardiso"))
+    u = np.zeros(model.n_dofs)
+    R, data, Kt, _, _ = solver._evaluate(u, 0.0, np.full(mesh.n_elements, 0.2), True)
+    solver._solve(data, Kt, -R[solver.free])  # plain factorisation: its inertia
+    assert (solver.linear.inertia[1] > 0) == negative, solver.linear.inertia
+
+
+def test_caveat_with_the_seed_law_the_homogeneous_state_is_a_discrete_saddle():
+    """Uniaxial stretch 1.3 of a fully activated Blemker block (the closed-form problem of
+    tests/test_fem_uniaxial.py): plain Newton converges to the homogeneous state, which matches
+    the closed form, but its tangent has negative eigenvalues (the fibre stress, 3.7e5 Pa, beats
+    G = 500 Pa in the element's intra-element volume modes); the inertia-corrected solve leaves
+    that saddle for a state of lower discrete energy in which the Gauss-point J alternates
+    0.78 / 1.24 within every element at unchanged element volume - a spurious mode of the
+    mean-dilatation element, not a property of the continuum (there J is pinned pointwise)."""
+    from femuscle.materials import BlemkerMuscle
+
+    L = 0.01
+    lam = 1.3
+
+    def run(correct):
+        mesh = box_mesh(2, 2, 2, (L, L, L))
+        model = Model(mesh, {"m": BlemkerMuscle()}, fibres=(0.0, 0.0, 1.0))
+        pb = Problem(model, dirichlet=[
+            Dirichlet("xmin", "x", 0.0), Dirichlet("ymin", "y", 0.0), Dirichlet("zmin", "z", 0.0),
+            Dirichlet("zmax", "z", lambda t: (lam - 1) * L * max(t - 1.0, 0.0))],
+            activation=lambda t: min(t, 1.0))
+        st = SolverSettings(progress=False, linear_solver="pardiso", inertia_correction=correct, ls_energy=correct)
+        return NewtonSolver(pb, st).solve([Step(1.0, dt=0.5), Step(2.0, dt=0.1)])[-1]
+
+    plain, corrected = run(False), run(True)
+    assert np.ptp(plain.gauss["J"]) < 1e-9 and plain.inertia[1] > 0  # homogeneous, a saddle
+    assert np.ptp(corrected.gauss["J"]) > 0.3 and corrected.inertia[1] == 0  # modes, a minimum
+    np.testing.assert_allclose(corrected.gauss["theta"], plain.gauss["theta"], rtol=1e-3)  # same element volumes
+    assert corrected.energy < plain.energy
