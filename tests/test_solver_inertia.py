@@ -163,3 +163,22 @@ def test_caveat_with_the_seed_law_the_homogeneous_state_is_a_discrete_saddle():
     assert np.ptp(corrected.gauss["J"]) > 0.3 and corrected.inertia[1] == 0  # modes, a minimum
     np.testing.assert_allclose(corrected.gauss["theta"], plain.gauss["theta"], rtol=1e-3)  # same element volumes
     assert corrected.energy < plain.energy
+
+
+def test_summary_counts_the_saddle_states(tmp_path):
+    """summary.json: every step row carries the tangent's negative-eigenvalue count and
+    ``saddle_states`` counts the converged states that are saddles (plain Newton on the hilltop:
+    the load-0 equilibrium and the step's state; inertia-corrected: none)."""
+    import json
+
+    from femuscle.io.results import ResultsWriter
+
+    for correct in (False, True):
+        pb, _ = _hill_problem()
+        out = tmp_path / f"corrected_{correct}"
+        st = SolverSettings(progress=False, linear_solver="pardiso", inertia_correction=correct, ls_energy=correct)
+        NewtonSolver(pb, st, callbacks=[ResultsWriter(out, pb.model)]).solve([Step(1.0, dt=1.0)])
+        s = json.loads((out / "summary.json").read_text())
+        solved = [r for r in s["steps"] if "negative_eigenvalues" in r]
+        assert solved and (solved[-1]["negative_eigenvalues"] > 0) == (not correct)
+        assert s["saddle_states"] == (len(solved) if not correct else 0)

@@ -111,6 +111,10 @@ class ResultsWriter:
             "fibre_stretch_min": float(g["fibre_stretch"].min()), "fibre_stretch_max": float(g["fibre_stretch"].max()),
             "energy_J": res.energy,
         }
+        if res.inertia is not None:
+            # negative eigenvalues of the tangent at the last Newton iteration (PARDISO): > 0
+            # means the converged state is a saddle of the energy, not a stable equilibrium
+            row["negative_eigenvalues"] = int(res.inertia[1])
         row.update({k: float(v) for k, v in res.term_summary.items()})
         self.step_rows.append(row)
         self._write_summary()
@@ -178,6 +182,7 @@ class ResultsWriter:
             "max_penetration_m": max((r["max_penetration"] for r in self.step_rows if "max_penetration" in r),
                                      default=None),
             "steps": self.step_rows,
+            "saddle_states": sum(1 for r in self.step_rows if r.get("negative_eigenvalues", 0) > 0),
         }
         data.update(self.summary_extra)
         write_json_atomic(self.out / "summary.json", data)

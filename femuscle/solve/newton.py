@@ -154,6 +154,8 @@ class NewtonSolver:
         self._fint = np.zeros(self.model.n_dofs)
         self._kv = np.zeros(self.model.n_dofs)
         self.last_correction: tuple[int, float] | None = None
+        #: (positive, negative) eigenvalue counts of the last factorised tangent (PARDISO only)
+        self.tangent_inertia: tuple[int, int] | None = None
         self.timings = {"assembly": 0.0, "factorize": 0.0, "solve": 0.0, "n_assembly": 0, "n_factorize": 0}
         self.results: list[StepResult] = []
         self._stab = None
@@ -228,6 +230,7 @@ class NewtonSolver:
         try:
             self.linear.factorize(A)
             inertia = getattr(self.linear, "inertia", None)
+            self.tangent_inertia = inertia  # of the tangent itself, before any shift
             if correct_inertia and inertia is not None and inertia[1] > 0:
                 # the shift goes onto A's own diagonal entries (same pattern: PARDISO's
                 # symbolic analysis is reused)
@@ -663,7 +666,7 @@ class NewtonSolver:
         return StepResult(
             index=index, time=float(t), u=u3, reactions=self._reactions(R), iterations=iters,
             residual_history=list(hist), gauss=gauss, activation=act.copy(), energy=float(en.sum()),
-            point_data=pdata, term_summary=tsum, inertia=getattr(self.linear, "inertia", None),
+            point_data=pdata, term_summary=tsum, inertia=self.tangent_inertia,
         )
 
     def _emit(self, res: StepResult) -> None:
