@@ -187,6 +187,19 @@ SOLVER_KEYS = {"rtol": float, "etol": float, "dtol": float, "atol": float, "max_
                "inertia_delta0": float}
 
 
+def _read_solver(top: "_Reader") -> dict:
+    """The optional [solver] table: known keys of the right types, values the solver accepts."""
+    solver: dict = {}
+    sr = top.table("solver", None)
+    if sr is not None:
+        for k in sr.data:
+            if k not in SOLVER_KEYS:
+                raise sr.fail(k, f"unknown solver setting{_suggest(k, SOLVER_KEYS)}")
+            solver[k] = sr.get(k, SOLVER_KEYS[k])
+        _check_solver(sr, solver)
+    return solver
+
+
 def _check_solver(reader: "_Reader", solver: dict) -> None:
     """Values the solver itself refuses (e.g. a negative stabilisation) fail at load, naming the key."""
     from femuscle.errors import ParameterError
@@ -311,15 +324,7 @@ def parse_case(data: dict, path: str = "<case>") -> Case:
     if not steps:
         raise top.fail("steps", "define at least one [[steps]] table")
 
-    solver = {}
-    sr = top.table("solver", None)
-    if sr is not None:
-        for k in sr.data:
-            if k not in SOLVER_KEYS:
-                raise sr.fail(k, f"unknown solver setting{_suggest(k, SOLVER_KEYS)}")
-            kind_ = SOLVER_KEYS[k]
-            solver[k] = sr.get(k, kind_)
-        _check_solver(sr, solver)
+    solver = _read_solver(top)
     top.finish()
     return Case(path=path, mesh=mesh, materials=tuple(materials), regions=regions, fibre_direction=direction,
                 boundary=tuple(bcs), activation=activation, activation_ramp=act_ramp, steps=tuple(steps),
@@ -726,14 +731,7 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
         c.finish()
         contacts.append(ContactSpec(slave, master, kind, ps, alt, sr, two, excl, tuple(regions)))
 
-    solver = {}
-    sr_ = top.table("solver", None)
-    if sr_ is not None:
-        for k in sr_.data:
-            if k not in SOLVER_KEYS:
-                raise sr_.fail(k, f"unknown solver setting{_suggest(k, SOLVER_KEYS)}")
-            solver[k] = sr_.get(k, SOLVER_KEYS[k])
-        _check_solver(sr_, solver)
+    solver = _read_solver(top)
     out_r = top.table("output", None) or _Reader(path, {}, "output")
     output = {"bones": out_r.get("bones", bool, True), "fibres": out_r.get("fibres", bool, True),
               "centreline_vertices": out_r.get("centreline_vertices", int, 60)}

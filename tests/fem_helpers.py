@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from femuscle.mesh.box import box_mesh
 from femuscle.mesh.hexmesh import HexMesh
@@ -55,3 +56,44 @@ def cook_load(mesh: HexMesh, total: float = 1.0) -> np.ndarray:
     f = np.zeros((loaded.size, 3))
     f[:, 1] = total * w / w.sum()
     return f
+
+
+class WellTerm:
+    """A solver term (the contact terms' interface): a double-well potential on the x motion of
+    ``nodes``, e = A (q^4/4 - q^2/2) - load(t) B q per node with q = (x - X)/S + q0; wells at
+    q = +-1, hilltop at q = 0. A, B in J, S in m."""
+
+    def __init__(self, mesh, nodes, q0: float, A: float = 5e-5, B: float = 0.0, S: float = 1e-3,
+                 load=lambda t: min(t, 1.0)):
+        self.X = mesh.nodes[nodes, 0].copy()
+        self.nodes = nodes
+        self.n = mesh.n_nodes
+        self.q0, self.A, self.B, self.S, self.load = q0, A, B, S, load
+
+    def q(self, x):
+        return (x[self.nodes, 0] - self.X) / self.S + self.q0
+
+    def evaluate(self, x, time):
+        q = self.q(x)
+        lt = self.load(time)
+        e = float(np.sum(self.A * (q**4 / 4 - q**2 / 2) - lt * self.B * q))
+        r = np.zeros(3 * self.n)
+        r[3 * self.nodes] = (self.A * (q**3 - q) - lt * self.B) / self.S
+        kd = np.zeros(3 * self.n)
+        kd[3 * self.nodes] = self.A * (3 * q**2 - 1) / self.S**2
+        return e, r, sp.diags(kd)
+
+    def begin_step(self, x, time):
+        pass
+
+    def augment(self, x, time):
+        return False
+
+    def commit(self, x, time):
+        pass
+
+    def point_data(self, x):
+        return {}
+
+    def step_summary(self):
+        return {}

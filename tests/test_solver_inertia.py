@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.sparse as sp
 
 from femuscle.materials import NeoHookean
 from femuscle.mesh.box import box_mesh
 from femuscle.model import Model
 from femuscle.solve.newton import NewtonSolver, SolverSettings
 from femuscle.solve.problem import Dirichlet, Problem, Step
+from fem_helpers import WellTerm
 
 pytest.importorskip("pypardiso")  # the inertia (eigenvalue signs) comes from PARDISO's factorisation
 
@@ -24,53 +24,17 @@ MU = 1000.0  # Pa
 H = 0.01  # m
 
 
-class Hilltop:
-    """A double-well potential on the top nodes' x motion, e = A (q^4/4 - q^2/2) per node with
-    q = (x - X)/S + Q0: the reference sits just right of the hilltop q = 0 (an unstable
-    equilibrium), the wells are at q = +-1. Its curvature at the top, -A/S^2 = -50 N/m per node,
-    beats the block's shear stiffness (~ MU H = 10 N/m)."""
-
-    A = 5e-5  # J
-    S = 1e-3  # m
-    Q0 = 0.05
-
-    def __init__(self, mesh, nodes):
-        self.X = mesh.nodes[nodes, 0].copy()
-        self.nodes = nodes
-        self.n = mesh.n_nodes
-
-    def q(self, x):
-        return (x[self.nodes, 0] - self.X) / self.S + self.Q0
-
-    def evaluate(self, x, time):
-        q = self.q(x)
-        e = float(np.sum(self.A * (q**4 / 4 - q**2 / 2)))
-        r = np.zeros(3 * self.n)
-        r[3 * self.nodes] = self.A * (q**3 - q) / self.S
-        kd = np.zeros(3 * self.n)
-        kd[3 * self.nodes] = self.A * (3 * q**2 - 1) / self.S**2
-        return e, r, sp.diags(kd)
-
-    def begin_step(self, x, time):
-        pass
-
-    def augment(self, x, time):
-        return False
-
-    def commit(self, x, time):
-        pass
-
-    def point_data(self, x):
-        return {}
-
-    def step_summary(self):
-        return {}
+def hilltop(mesh, nodes):
+    """The double well with the reference just right of the hilltop q = 0 (an unstable
+    equilibrium), no load: its curvature at the top, -A/S^2 = -50 N/m per node, beats the block's
+    shear stiffness (~ MU H = 10 N/m)."""
+    return WellTerm(mesh, nodes, q0=0.05, A=5e-5, S=1e-3)
 
 
 def _hill_problem():
     mesh = box_mesh(1, 1, 1, (H, H, H))
     model = Model(mesh, {"soft": NeoHookean(mu=MU, bulk_modulus=50 * MU)}, "soft")
-    well = Hilltop(mesh, mesh.node_sets["zmax"])
+    well = hilltop(mesh, mesh.node_sets["zmax"])
     return Problem(model, dirichlet=[Dirichlet("zmin", "xyz", 0.0)], activation=0.0, terms=[well]), well
 
 

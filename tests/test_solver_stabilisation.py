@@ -16,6 +16,7 @@ from femuscle.model import Model
 from femuscle.solve.newton import NewtonSolver, SolverSettings
 from femuscle.solve.problem import Dirichlet, Problem, Step
 from femuscle.solve.stabilisation import ViscousStabilisation, nodal_damping_weights
+from fem_helpers import WellTerm
 
 MU = 1000.0  # Pa
 H = 0.01  # m
@@ -63,56 +64,19 @@ def test_bad_settings_are_refused():
         st.evaluate(np.zeros((1, 3)))
 
 
-class DoubleWell:
+def double_well(mesh, nodes):
     """A load pushing the free nodes along x through a double-well potential (a force term):
     e(q) = A (q^4/4 - q^2/2) - t_load(t) B q per node, q = (x - X)/S - 1, so the reference (q = -1)
     is the bottom of the left well. Past the fold (B t = 2A/(3 sqrt 3) plus the block's elastic
     share) the left branch ends and the only equilibrium is in the right well: a limit point."""
-
-    A = 5e-5  # J
-    B = 5e-5  # J
-    S = 1e-3  # m
-
-    def __init__(self, mesh, nodes):
-        self.X = mesh.nodes[nodes, 0].copy()
-        self.nodes = nodes
-        self.n = mesh.n_nodes
-
-    @staticmethod
-    def load(t):
-        return min(t, 1.0)
-
-    def evaluate(self, x, time):
-        q = (x[self.nodes, 0] - self.X) / self.S - 1.0
-        lt = self.load(time)
-        e = float(np.sum(self.A * (q**4 / 4 - q**2 / 2) - lt * self.B * q))
-        r = np.zeros(3 * self.n)
-        r[3 * self.nodes] = (self.A * (q**3 - q) - lt * self.B) / self.S
-        kd = np.zeros(3 * self.n)
-        kd[3 * self.nodes] = self.A * (3 * q**2 - 1) / self.S**2
-        return e, r, sp.diags(kd)
-
-    def begin_step(self, x, time):
-        pass
-
-    def augment(self, x, time):
-        return False
-
-    def commit(self, x, time):
-        pass
-
-    def point_data(self, x):
-        return {}
-
-    def step_summary(self):
-        return {}
+    return WellTerm(mesh, nodes, q0=-1.0, A=5e-5, B=5e-5, S=1e-3)
 
 
 def _problem():
     mesh = box_mesh(1, 1, 1, (H, H, H))
     model = Model(mesh, {"soft": NeoHookean(mu=MU, bulk_modulus=50 * MU)}, "soft")
     top = mesh.node_sets["zmax"]
-    well = DoubleWell(mesh, top)
+    well = double_well(mesh, top)
     pb = Problem(model, dirichlet=[Dirichlet("zmin", "xyz", 0.0)], activation=0.0, terms=[well])
     return pb, top, well
 

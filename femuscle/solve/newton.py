@@ -153,7 +153,8 @@ class NewtonSolver:
         self._data = np.zeros(self.pattern.nnz)
         self._fint = np.zeros(self.model.n_dofs)
         self._kv = np.zeros(self.model.n_dofs)
-        self.last_correction: tuple[int, float] | None = None
+        #: the diagonal shift delta of the last corrected solve (None: the tangent was used as is)
+        self.last_correction: float | None = None
         #: (positive, negative) eigenvalue counts of the last factorised tangent (PARDISO only)
         self.tangent_inertia: tuple[int, int] | None = None
         self.timings = {"assembly": 0.0, "factorize": 0.0, "solve": 0.0, "n_assembly": 0, "n_factorize": 0}
@@ -238,7 +239,6 @@ class NewtonSolver:
                 pos = np.nonzero(A.indices == rows)[0]
                 d = np.abs(A.data[pos])
                 delta = self.settings.inertia_delta0
-                neg0 = inertia[1]
                 while True:
                     Ash = A.copy()
                     Ash.data[pos] += delta * d
@@ -247,7 +247,7 @@ class NewtonSolver:
                     if self.linear.inertia[1] == 0 or delta >= 1e3:
                         break
                     delta *= 10.0
-                self.last_correction = (neg0, delta)
+                self.last_correction = delta
         except LinearSolverError as exc:
             raise _Increment(str(exc)) from exc
         t1 = _time.perf_counter()
@@ -373,10 +373,10 @@ class NewtonSolver:
             if e_ref is None:
                 e_ref = abs(float(du_f @ R[free])) or 1.0
             full_norm = float(np.linalg.norm(du_f))
-            inertia = getattr(self.linear, "inertia", None)
+            inertia = self.tangent_inertia
             neg = f"  neg.eig {inertia[1]}" if inertia is not None and inertia[1] > 0 else ""
             if self.last_correction is not None:
-                neg = f"  neg.eig {self.last_correction[0]} (corrected, delta {self.last_correction[1]:.0e})"
+                neg += f" (corrected, delta {self.last_correction:.0e})"
             u, R, data, Kt, jmin, du_f, en = self._line_search(u, du_f, R, t1, act, en)
             last_du = du_f
             r_norm = float(np.linalg.norm(R[free]))
