@@ -156,11 +156,19 @@ def deformable_case(repeat: int) -> None:
     eb = a.n_elements + np.arange(b.n_elements)
     sa = QuadSurface.from_mesh(mesh, elements=ea, name="A")
     sb = QuadSurface.from_mesh(mesh, elements=eb, name="B")
-    term = DeformableContact(sa, sb, two_pass=True, bulk_modulus=2e7, shear_modulus=1e3)
+    for smooth in (False, True):
+        term = DeformableContact(sa, sb, two_pass=True, bulk_modulus=2e7, shear_modulus=1e3,
+                                 smooth_master=smooth)
+        _deformable_timings(term, mesh, a, b, repeat,
+                            "smoothed master (vertex blend)" if smooth else "closest facet")
+
+
+def _deformable_timings(term, mesh, a, b, repeat: int, label: str) -> None:
     x = mesh.nodes.copy()
+    term.begin_step(x, 0.0)
     term.evaluate(x, 0.0)  # warm-up
     rng = np.random.default_rng(1)
-    t_eval, t_build = [], []
+    t_eval, t_build, t_frames = [], [], []
     for _ in range(repeat):
         xk = x + 1e-7 * rng.uniform(-1, 1, x.shape)
         t0 = time.perf_counter()
@@ -172,13 +180,19 @@ def deformable_case(repeat: int) -> None:
         for se in term._searches:
             se.update(xk)
         t_build.append(time.perf_counter() - t0)
+        if term.smooth_master:
+            t0 = time.perf_counter()
+            term._master_frames(xk)
+            t_frames.append(time.perf_counter() - t0)
     n_act = sum(int(np.sum(v & (g < 0))) for g, _, _, v, _ in term._pairs(x, 0.0))
     n_slave = sum(ps.slave.size for ps in term.passes)
     med = lambda v: float(np.median(v))  # noqa: E731
-    print(f"\nmuscle on muscle: {mesh.n_elements} hex8 ({a.n_elements} + {b.n_elements}), "
-          f"{n_slave} slave nodes over both passes, {n_act} active pairs")
+    print(f"\nmuscle on muscle, {label}: {mesh.n_elements} hex8 ({a.n_elements} + {b.n_elements}), "
+          f"{n_slave} slave nodes over both passes, {n_act} active pairs, tangent nnz {kt.nnz}")
     print(f"  contact search + gaps + assembly (lists reused)  {med(t_eval):8.4f} s")
     print(f"  contact Verlet-list rebuild, both passes          {med(t_build):8.4f} s")
+    if t_frames:
+        print(f"  vertex normals + curvatures (once per solve)      {med(t_frames):8.4f} s")
 
 
 if __name__ == "__main__":

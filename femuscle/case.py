@@ -481,6 +481,10 @@ class ContactSpec:
     #: whose facets are not masters of the second pass: where two muscles' tendons merge into one
     #: (the quadriceps tendon) they are not two bodies in contact; the master keeps every facet
     exclude_regions: tuple[str, ...] = ()
+    #: muscle-muscle only: the master seen as the smooth vertex blend instead of its facets
+    #: (femuscle.contact.term.DeformableContact smooth_master), with tangential radius (m)
+    smooth_master: bool = False
+    smoothing_radius_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -728,8 +732,19 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
         regions = c.get("exclude_regions", list, [])
         if not all(isinstance(r, str) and r for r in regions):
             raise c.fail("exclude_regions", f"expected a list of element-set names, got {regions!r}")
+        smooth = c.get("smooth_master", bool, False)
+        hs = c.get("smoothing_radius_m", float, None)
+        if hs is not None and not hs > 0:
+            raise c.fail("smoothing_radius_m", f"expected a positive length in m, got {hs}")
+        if kind == "rigid" and (smooth or hs is not None):
+            key = "smooth_master" if smooth else "smoothing_radius_m"
+            raise c.fail(key, "applies to muscle-muscle contact only (bones are always seen as a "
+                              "smooth blend of their vertex surfaces)")
+        if hs is not None and not smooth:
+            raise c.fail("smoothing_radius_m", "needs smooth_master = true")
         c.finish()
-        contacts.append(ContactSpec(slave, master, kind, ps, alt, sr, two, excl, tuple(regions)))
+        contacts.append(ContactSpec(slave, master, kind, ps, alt, sr, two, excl, tuple(regions),
+                                    smooth, hs))
 
     solver = _read_solver(top)
     out_r = top.table("output", None) or _Reader(path, {}, "output")

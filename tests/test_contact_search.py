@@ -252,3 +252,29 @@ def test_tangent_stays_inside_the_coupling_pattern():
         assert term.pattern_key == key
     deform.evaluate(x + 0.01, 0.0)  # a large one does
     assert deform.pattern_key != key
+
+
+def test_augmented_lagrangian_stops_when_penetration_stops_falling():
+    """The AL loop gives up for the step (al_stalled) the al_max_rises-th time an update has not
+    reduced the penetration: a state that keeps sinking deeper after updates is not pushed
+    further."""
+    mesh = box_mesh(1, 1, 1, (L, L, L))
+    surf = QuadSurface.from_mesh(mesh, face_set=np.array([[0, 0]]))
+    term = RigidContact(surf, RigidPlane([0, 0, 0], [0, 0, 1]), penalty=1e9, al_tolerance=1e-6)
+    assert term.al_max_rises == 5
+    term.al_max_rises = 3
+    x = mesh.nodes.copy()
+    term.begin_step(x, 0.0)
+    bottom = x[:, 2] == 0
+    for depth, expect in ((1e-4, True), (5e-5, True), (6e-5, True), (4e-5, True), (7e-5, True),
+                          (8e-5, False)):
+        x[bottom, 2] = -depth
+        # the third rise (6e-5 > 5e-5, 7e-5 > 4e-5, 8e-5 > 7e-5) stops the loop
+        assert term.augment(x, 0.0) is expect, depth
+    term.evaluate(x, 0.0)
+    s = term.step_summary()
+    assert s["al_stalled"] == 1.0 and s["augmentations"] == 5.0
+    x[x[:, 2] < 0, 2] = -1e-5
+    assert not term.augment(x, 0.0)  # stays stopped for this step
+    term.begin_step(x, 0.0)  # the next step starts afresh
+    assert term.augment(x, 0.0)

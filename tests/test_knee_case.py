@@ -61,6 +61,8 @@ BAD = [
     (("max_iter = 40", "max_iter = 40\nstabilisation = -0.1"), "solver.stabilisation", "must be >= 0"),
     (("value = 0.2", "value = 0.2\nramp_stabilisation = -1.0"), "activation.ramp_stabilisation", ">= 0"),
     (("max_iter = 40", 'max_iter = 40\nstabilise_about = "previous"'), "solver.stabilise_about", "'predictor' or 'last'"),
+    (('master = "femur"', 'master = "femur"\nsmooth_master = true'), "contact[0].smooth_master", "muscle-muscle contact only"),
+    (('master = "femur"', 'master = "femur"\nsmoothing_radius_m = 0.01'), "contact[0].smoothing_radius_m", "muscle-muscle"),
 ]
 
 

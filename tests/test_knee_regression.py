@@ -1,10 +1,9 @@
 """Regression: the coarse rf_vi case end to end through the CLI.
 
-If the run does not reach 100 deg (docs/knee.md) it must stop cleanly: exit code 3, one-line
-message, finished steps and checkpoint kept, ``last_knee_flexion_deg`` in summary.json. Whatever it
-reaches must satisfy the issue's invariants for the states it kept (contact penetration <= 0.5 mm,
-every tracked fibre reported in every state); at 100 deg also moment-arm peaks of 2-6 cm. The
-volume invariant |J - 1| <= 1 % is not met today: an expected failure (xfail, strict).
+The run must reach 100 deg (exit code 0) and satisfy the issue's invariants in every state it
+kept: contact penetration <= 0.5 mm, every tracked fibre reported in every state, moment-arm peaks
+of 2-6 cm. The volume invariant |J - 1| <= 1 % is not met today: an expected failure (xfail,
+strict).
 """
 
 from __future__ import annotations
@@ -32,18 +31,15 @@ def run(tmp_path_factory):
     return r, out
 
 
-def test_run_ends_cleanly(run):
+def test_run_reaches_100_degrees(run):
+    """Since the RF-VI pair sees the VI as a smooth surface (smooth_master) the coarse case runs
+    0 -> 100 deg; a stop (exit 3, which the CLI tests cover on a small case) is a regression."""
     r, out = run
-    assert r.returncode in (0, 3), r.stderr
     assert "Traceback" not in r.stderr
     s = json.loads((out / "summary.json").read_text())
-    assert s["last_knee_flexion_deg"] is not None
-    if r.returncode == 3:
-        assert len(r.stderr.strip().splitlines()) == 1 and "no convergence" in r.stderr
-        assert s["status"] == "unconverged"
-        assert (out / "checkpoint" / "state.npz").exists()
-    else:
-        assert s["status"] == "converged" and s["last_knee_flexion_deg"] == pytest.approx(100.0)
+    assert r.returncode == 0, (r.stderr, s.get("last_knee_flexion_deg"))
+    assert s["status"] == "converged" and s["last_knee_flexion_deg"] == pytest.approx(100.0)
+    assert s["saddle_states"] == 0
 
 
 def test_kept_states_are_complete(run):
@@ -72,9 +68,11 @@ def test_invariants_of_kept_states(run):
     s = json.loads((out / "summary.json").read_text())
     assert s["max_penetration_m"] <= 5e-4
     assert s["theta_min"] > 0 and s["J_min"] > 0
-    if r.returncode == 0:
-        for m in ("rectus_femoris", "vastus_intermedius"):
-            assert 0.02 <= s["muscles"][m]["moment_arm_peak_m"] <= 0.06
+    for m in ("rectus_femoris", "vastus_intermedius"):
+        assert 0.02 <= s["muscles"][m]["moment_arm_peak_m"] <= 0.06
+        # the paper's first finding: excursions differ across fibres
+        fe = s["muscles"][m]["fibre_excursion_m"]
+        assert fe["max"] - fe["min"] > 0.02 * fe["median"] > 0
 
 
 @pytest.mark.xfail(strict=True, reason="known, not fixed: with G1 = G2 of 0.5-5 kPa the Q1P0 element's pointwise J "

@@ -437,6 +437,224 @@ def quad_pairs(x, slave, cand_ptr, cand_idx, faces, r_search, tol):
 
 
 # --------------------------------------------------------------------------------------------
+# deformable master smoothed by the vertex blend (moving vertices, frozen normals)
+# --------------------------------------------------------------------------------------------
+@nb.njit(cache=True)
+def _blend_vertex(u, nv, cv, ih2, ir2):
+    """One vertex's local surface and weight in :func:`blend_gap` as functions of u = x - v:
+    returns (w, s, dw (3,), ds (3,), d2w (3, 3)); d2s = cv. w = 0 means no contribution."""
+    un = u[0] * nv[0] + u[1] * nv[1] + u[2] * nv[2]
+    t2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2] - un * un
+    fa, da, dda = _wend(t2 * ih2)
+    dw = np.zeros(3)
+    ds = np.empty(3)
+    d2w = np.zeros((3, 3))
+    if fa == 0.0:
+        return 0.0, 0.0, dw, ds, d2w
+    s = un
+    for k in range(3):
+        cu = cv[k, 0] * u[0] + cv[k, 1] * u[1] + cv[k, 2] * u[2]
+        s += 0.5 * u[k] * cu
+        ds[k] = nv[k] + cu
+    fb, db, ddb = _wend(s * s * ir2)
+    if fb == 0.0:
+        return 0.0, s, dw, ds, d2w
+    gza = np.empty(3)
+    gzb = np.empty(3)
+    for k in range(3):
+        gza[k] = 2.0 * ih2 * (u[k] - un * nv[k])
+        gzb[k] = 2.0 * ir2 * s * ds[k]
+        dw[k] = da * fb * gza[k] + fa * db * gzb[k]
+    for k in range(3):
+        for l in range(3):
+            pkl = ((1.0 if k == l else 0.0) - nv[k] * nv[l]) * 2.0 * ih2
+            bkl = 2.0 * ir2 * (ds[k] * ds[l] + s * cv[k, l])
+            d2w[k, l] = (dda * fb * gza[k] * gza[l] + fa * ddb * gzb[k] * gzb[l]
+                         + da * db * (gza[k] * gzb[l] + gzb[k] * gza[l])
+                         + da * fb * pkl + fa * db * bkl)
+    return fa * fb, s, dw, ds, d2w
+
+
+@nb.njit(cache=True)
+def facing_weight(ns, nv):
+    """Weight factor (0..1) of a master vertex with normal nv for a slave node with normal ns:
+    1 where the surfaces face each other within 60 deg (-ns·nv >= 1/2), 0 where they are
+    perpendicular or face the same way (-ns·nv <= 0: the far face of a master thinner than the
+    normal reach, or the side face below the master's edge), a C1 cubic between."""
+    d = -(ns[0] * nv[0] + ns[1] * nv[1] + ns[2] * nv[2])
+    if d >= 0.5:
+        return 1.0
+    if d <= 0.0:
+        return 0.0
+    z = 2.0 * d
+    return z * z * (3.0 - 2.0 * z)
+
+
+@nb.njit(cache=True, parallel=True)
+def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, vnormals, vcurv,
+                           h, r, b_fade=0.5):
+    """Gaps of slave nodes against a deformable master smoothed by the vertex blend of
+    :func:`blend_gap`, with the master vertices moving and their normals n_i and curvature
+    tensors C_i held fixed (``vnormals``, ``vcurv``: computed from the master's shape at the
+    start of the solve, see ``DeformableContact``).
+
+    g = sum_i w_i s_i / sum_i w_i depends on the slave x_s and on each vertex position v_i only
+    through u_i = x_s - v_i, so with q_i = dg/du_i = (dA_i - g dB_i) / B (A_i = w_i s_i,
+    B_i = w_i, B = sum B_i) the pair's gradient is (sum q_i, -q_1, ..., -q_m) and its Hessian
+    is built from the blocks H_ij = [delta_ij (d2A_i - g d2B_i) - q_i dB_j^T - dB_i q_j^T] / B.
+
+    Each vertex weight is also multiplied by :func:`facing_weight` of the slave's normal
+    ``snormals`` (n, 3) and the vertex normal (both held fixed, so the factor is a constant of
+    the solve): without it a slave over a master thinner than the normal reach r also blends in
+    the planes of the master's far face (s ~ -thickness) and sees a spurious penetration.
+
+    slave (n,) global ids; cand_ptr/cand_idx (CSR) rows of ``vert_nodes`` (V,) (global ids of
+    the master vertices) per slave. Where the weights sum to less than ``b_fade`` the gap fades
+    smoothly to r (:func:`_fade_out`). Returns g (n,), grad (n, 3(1 + M)), hess (n, 3(1 + M),
+    3(1 + M)), valid (n,), pair_nodes (n, 1 + M) with M the most contributing vertices of any
+    slave; unused columns repeat the slave node with zero gradient and Hessian.
+    """
+    n = slave.size
+    ih2 = 1.0 / (h * h)
+    ir2 = 1.0 / (r * r)
+    # pass 1: the contributing vertices (w > 0) per slave, to size the pair arrays
+    count = np.zeros(n, dtype=np.int64)
+    for i in nb.prange(n):
+        xs = x[slave[i]]
+        u = np.empty(3)
+        for c in range(cand_ptr[i], cand_ptr[i + 1]):
+            vi = cand_idx[c]
+            if vert_nodes[vi] == slave[i]:
+                continue
+            for k in range(3):
+                u[k] = xs[k] - x[vert_nodes[vi], k]
+            cf = facing_weight(snormals[i], vnormals[vi])
+            if cf == 0.0:
+                continue
+            w, _, _, _, _ = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2)
+            if w > 0.0:
+                count[i] += 1
+    mmax = 0
+    for i in range(n):
+        mmax = max(mmax, count[i])
+    kn = 1 + mmax
+    g = np.zeros(n)
+    grad = np.zeros((n, 3 * kn))
+    hess = np.zeros((n, 3 * kn, 3 * kn))
+    valid = np.zeros(n, dtype=np.bool_)
+    pnodes = np.empty((n, kn), dtype=np.int64)
+    for i in nb.prange(n):
+        s_node = slave[i]
+        pnodes[i, :] = s_node
+        m = count[i]
+        if m == 0:
+            continue
+        xs = x[s_node]
+        u = np.empty(3)
+        s_all = np.empty(m)
+        w_all = np.empty(m)
+        da = np.empty((m, 3))
+        db = np.empty((m, 3))
+        d2a = np.empty((m, 3, 3))
+        d2b = np.empty((m, 3, 3))
+        j = 0
+        for c in range(cand_ptr[i], cand_ptr[i + 1]):
+            vi = cand_idx[c]
+            if vert_nodes[vi] == s_node:
+                continue
+            for k in range(3):
+                u[k] = xs[k] - x[vert_nodes[vi], k]
+            cf = facing_weight(snormals[i], vnormals[vi])
+            if cf == 0.0:
+                continue
+            w, s, dw, ds, d2w = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2)
+            if w <= 0.0:
+                continue
+            w *= cf
+            dw *= cf
+            d2w *= cf
+            pnodes[i, 1 + j] = vert_nodes[vi]
+            s_all[j] = s
+            w_all[j] = w
+            for k in range(3):
+                da[j, k] = dw[k] * s + w * ds[k]
+                db[j, k] = dw[k]
+                for l in range(3):
+                    d2a[j, k, l] = (d2w[k, l] * s + dw[k] * ds[l] + ds[k] * dw[l]
+                                    + w * vcurv[vi, k, l])
+                    d2b[j, k, l] = d2w[k, l]
+            j += 1
+        bsum = 0.0
+        asum = 0.0
+        for a in range(m):
+            bsum += w_all[a]
+            asum += w_all[a] * s_all[a]
+        if bsum <= 1e-12:
+            continue
+        valid[i] = True
+        gg = asum / bsum
+        g[i] = gg
+        q = np.empty((m, 3))
+        for a in range(m):
+            for k in range(3):
+                q[a, k] = (da[a, k] - gg * db[a, k]) / bsum
+                grad[i, k] += q[a, k]
+                grad[i, 3 + 3 * a + k] = -q[a, k]
+        # H_ab blocks; the slave block is the sum of all, the slave-vertex blocks the row sums
+        for a in range(m):
+            for b in range(m):
+                for k in range(3):
+                    for l in range(3):
+                        hv = -(q[a, k] * db[b, l] + db[a, k] * q[b, l])
+                        if a == b:
+                            hv += d2a[a, k, l] - gg * d2b[a, k, l]
+                        hv /= bsum
+                        hess[i, 3 + 3 * a + k, 3 + 3 * b + l] = hv
+                        hess[i, k, 3 + 3 * b + l] -= hv
+                        hess[i, 3 + 3 * a + k, l] -= hv
+                        hess[i, k, l] += hv
+        if bsum < b_fade:
+            _fade_out(i, m, gg, bsum, b_fade, r, db, d2b, g, grad, hess)
+    return g, grad, hess, valid, pnodes
+
+
+@nb.njit(cache=True)
+def _fade_out(i, m, gg, bsum, b_fade, r, db, d2b, g, grad, hess):
+    """Where the total weight B = sum w_i of a slave falls below ``b_fade`` (the slave leaves
+    the master's reach: past its border, or its surface turns away), blend the gap towards the
+    normal reach r: g~ = chi g + (1 - chi) r with chi(B / b_fade) the C2 quintic smoothstep.
+    Without it g stays finite while B -> 0 and the pair's energy jumps to 0 when the last weight
+    vanishes. Modifies g[i], grad[i], hess[i] in place (exact first and second derivatives)."""
+    z = bsum / b_fade
+    chi = z * z * z * (10.0 - 15.0 * z + 6.0 * z * z)
+    d1 = 30.0 * z * z * (1.0 - z) * (1.0 - z) / b_fade
+    d2 = 60.0 * z * (1.0 - z) * (1.0 - 2.0 * z) / (b_fade * b_fade)
+    k = 3 * (1 + m)
+    dbv = np.zeros(k)
+    for a in range(m):
+        for c in range(3):
+            dbv[c] += db[a, c]
+            dbv[3 + 3 * a + c] = -db[a, c]
+    dg = gg - r
+    for p in range(k):
+        for q in range(k):
+            hess[i, p, q] = (chi * hess[i, p, q] + d1 * (grad[i, p] * dbv[q] + dbv[p] * grad[i, q])
+                             + dg * d2 * dbv[p] * dbv[q])
+    # d2B: block-diagonal in u_a, so (s, s) = sum_a, (s, v_a) = (v_a, s) = -, (v_a, v_a) = +
+    for a in range(m):
+        for c in range(3):
+            for e in range(3):
+                v = dg * d1 * d2b[a, c, e]
+                hess[i, c, e] += v
+                hess[i, c, 3 + 3 * a + e] -= v
+                hess[i, 3 + 3 * a + c, e] -= v
+                hess[i, 3 + 3 * a + c, 3 + 3 * a + e] += v
+    for p in range(k):
+        grad[i, p] = chi * grad[i, p] + dg * d1 * dbv[p]
+    g[i] = chi * gg + (1.0 - chi) * r
+
+
+# --------------------------------------------------------------------------------------------
 # energy, residual and tangent of a set of pairs
 # --------------------------------------------------------------------------------------------
 @nb.njit(cache=True)

@@ -36,6 +36,20 @@ def brute_force_candidates(n_points: int, n_facets: int) -> tuple[np.ndarray, np
     return ptr, idx
 
 
+def _moved_beyond(lists, xs: np.ndarray, xm: np.ndarray) -> bool:
+    """True (and the positions recorded) when the slave points xs and master points xm have
+    together moved more than ``lists.margin`` since the last rebuild (or there was none): the
+    Verlet-list test of the deformable searches."""
+    if lists._xs is not None:
+        ds = np.sqrt(np.max(np.sum((xs - lists._xs) ** 2, axis=1)))
+        dm = np.sqrt(np.max(np.sum((xm - lists._xm) ** 2, axis=1)))
+        if ds + dm <= lists.margin:
+            return False
+    lists._xs = xs.copy()
+    lists._xm = xm.copy()
+    return True
+
+
 class RigidSearch:
     """Verlet lists of the vertices of a rigid triangulated surface for body-frame slave points.
 
@@ -89,19 +103,44 @@ class DeformableSearch:
 
     def update(self, x: np.ndarray) -> bool:
         """Refresh the lists for nodal positions x (N, 3) if needed; True when rebuilt."""
-        xs = x[self.slave]
-        xm = x[self.master_nodes]
-        if self._xs is not None:
-            ds = np.sqrt(np.max(np.sum((xs - self._xs) ** 2, axis=1)))
-            dm = np.sqrt(np.max(np.sum((xm - self._xm) ** 2, axis=1)))
-            if ds + dm <= self.margin:
-                return False
+        if not _moved_beyond(self, x[self.slave], x[self.master_nodes]):
+            return False
         xf = x[self.faces]  # (F, 4, 3)
         cen = xf.mean(axis=1)
         rad = np.sqrt(np.max(np.sum((xf - cen[:, None, :]) ** 2, axis=2)))
         tree = cKDTree(cen)
-        self.ptr, self.idx = ball_candidates(tree, xs, self.r_search + rad + self.margin)
-        self._xs = xs.copy()
-        self._xm = xm.copy()
+        self.ptr, self.idx = ball_candidates(tree, x[self.slave], self.r_search + rad + self.margin)
+        self.n_rebuilds += 1
+        return True
+
+
+class DeformableVertexSearch:
+    """Verlet lists of master surface vertices for slave nodes, both deforming (the candidates
+    of the smoothed deformable master, see ``DeformableContact(smooth_master=True)``).
+
+    Parameters: vertices (V,) global node ids of the master vertices, slave (n,) slave node ids,
+    reach (m): a vertex farther than this from a slave node has no weight in its gap
+    (sqrt(h^2 + r^2)), margin (m). The lists (rows of ``vertices``) hold the vertices within
+    reach + margin at the last rebuild, so they are exact while the slave and master nodes
+    together have moved less than ``margin``.
+    """
+
+    def __init__(self, vertices: np.ndarray, slave: np.ndarray, reach: float,
+                 margin: float) -> None:
+        self.vertices = vertices
+        self.slave = slave
+        self.radius = float(reach + margin)
+        self.margin = float(margin)
+        self._xs: np.ndarray | None = None
+        self._xm: np.ndarray | None = None
+        self.ptr = np.zeros(1, dtype=np.int64)
+        self.idx = np.zeros(0, dtype=np.int64)
+        self.n_rebuilds = 0
+
+    def update(self, x: np.ndarray) -> bool:
+        """Refresh the lists for nodal positions x (N, 3) if needed; True when rebuilt."""
+        if not _moved_beyond(self, x[self.slave], x[self.vertices]):
+            return False
+        self.ptr, self.idx = ball_candidates(cKDTree(x[self.vertices]), x[self.slave], self.radius)
         self.n_rebuilds += 1
         return True

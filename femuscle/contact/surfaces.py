@@ -161,6 +161,36 @@ class QuadSurface:
         e = np.linalg.norm(np.roll(xs, -1, axis=1) - xs, axis=2)
         return float(e.mean())
 
+    def vertex_frames(self, x: np.ndarray, curvature: bool = True,
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Smoothed vertex normals (n_surface_nodes, 3) and curvature tensors (.., 3, 3) (1/m) of
+        the surface in configuration ``x`` (N, 3), in the order of ``self.nodes``.
+
+        Normals: normalised sums of the adjacent facets' area vectors (1/2 of the cross product
+        of the diagonals); curvatures: :func:`vertex_curvatures` over the facet edges and both
+        diagonals, clamped to 0.5 / (mean edge) as for rigid surfaces (zero when
+        ``curvature`` is False)."""
+        loc = np.searchsorted(self.nodes, self.faces)  # (F, 4) local vertex ids
+        v = np.ascontiguousarray(x[self.nodes], dtype=np.float64)
+        xf = v[loc]
+        av = 0.5 * np.cross(xf[:, 2] - xf[:, 0], xf[:, 3] - xf[:, 1])
+        vn = np.zeros_like(v)
+        for k in range(4):
+            np.add.at(vn, loc[:, k], av)
+        nrm = np.linalg.norm(vn, axis=1)
+        if np.any(nrm <= 1e-12 * max(float(nrm.max()), 1e-300)):
+            bad = int(self.nodes[np.argmin(nrm)])
+            raise GeometryError(f"surface {self.name!r}: node {bad} has no defined normal "
+                                "(its facets cancel out: a fold or an inverted facet)")
+        vn /= nrm[:, None]
+        if not curvature:
+            return vn, np.zeros((v.shape[0], 3, 3))
+        # both diagonal splits: the edge set (quad edges + both diagonals) does not depend on
+        # which corner a facet's numbering starts at
+        tris = np.vstack([loc[:, [0, 1, 2]], loc[:, [0, 2, 3]], loc[:, [1, 2, 3]], loc[:, [1, 3, 0]]])
+        edge = float(np.linalg.norm(np.roll(xf, -1, axis=1) - xf, axis=2).mean())
+        return vn, vertex_curvatures(v, tris, vn, 0.5 / edge)
+
 
 def _check_motion(motion: Motion | None, label: str) -> Motion:
     if motion is None:

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from femuscle.contact import penalty as pk
-from femuscle.contact.search import DeformableSearch, RigidSearch
+from femuscle.contact.search import DeformableSearch, DeformableVertexSearch, RigidSearch
 from femuscle.contact.surfaces import (
     QuadSurface, RigidCylinder, RigidPlane, RigidSurface, RigidTriSurface,
 )
@@ -107,6 +107,10 @@ class _ContactTerm(abc.ABC):
         self.al_max_iter = int(al_max_iter)
         self.name = name
         self._n_aug = 0
+        self._pen_last_update = np.inf  # penetration (m) at the last AL update of this step
+        self._n_rises = 0  # AL updates in this step after which the penetration did not fall
+        self.al_max_rises = 5
+        self._al_stalled = False
         self._summary: dict[str, float] = {}
         self._last: tuple[np.ndarray, float] | None = None
 
@@ -154,11 +158,18 @@ class _ContactTerm(abc.ABC):
         for ps in self.passes:
             ps.lam = ps.lam_committed.copy()
         self._n_aug = 0
+        self._pen_last_update = np.inf
+        self._n_rises = 0
+        self._al_stalled = False
         self._prepare(self._check_x(x), time)
 
     def augment(self, x: np.ndarray, time: float) -> bool:
         """AL update lam <- <lam - eps g> when the largest penetration exceeds ``al_tolerance``
-        (and fewer than ``al_max_iter`` updates were made in this step); True when updated."""
+        (and fewer than ``al_max_iter`` updates were made in this step); True when updated.
+        Updates stop for the step when, for the ``al_max_rises``-th (5th) time in it, the
+        penetration has not decreased since the previous update (the multipliers then push a node that slides into
+        deeper overlap rather than out of it: seen where the RF presses on the VI's edge); the
+        step summary says so (``al_stalled``) and its max_penetration is what remains."""
         if self.al_tolerance is None:
             return False
         x = self._check_x(x)
@@ -167,11 +178,21 @@ class _ContactTerm(abc.ABC):
         for g, _, _, valid, _ in pairs:
             if valid.any():
                 pen = max(pen, float(np.max(-g[valid])))
-        if pen <= self.al_tolerance or self._n_aug >= self.al_max_iter:
+        if pen <= self.al_tolerance or self._n_aug >= self.al_max_iter or self._al_stalled:
             return False
+        if pen >= self._pen_last_update:
+            # other terms' updates and the refreshed normals of a smoothed master can raise it
+            # now and then; the fifth time in a step it is a loop that does not converge
+            self._n_rises += 1
+            if self._n_rises >= self.al_max_rises:
+                self._al_stalled = True
+                return False
+        self._pen_last_update = pen
         for ps, (g, _, _, valid, _) in zip(self.passes, pairs):
             ps.lam = np.where(valid, np.maximum(ps.lam - ps.eps * g, 0.0), 0.0)
         self._n_aug += 1
+        #: why the last update was made (the solver's log shows it)
+        self.last_update = f"{self.name}: AL update {self._n_aug}, penetration {pen:.3e} m"
         return True
 
     def get_state(self) -> list[np.ndarray]:
@@ -235,6 +256,7 @@ class _ContactTerm(abc.ABC):
             "max_penetration": max(pen, 0.0),
             "active_pairs": float(nact),
             "augmentations": float(self._n_aug),
+            "al_stalled": float(self._al_stalled),
             "force_x": float(f[0]),
             "force_y": float(f[1]),
             "force_z": float(f[2]),
@@ -353,6 +375,20 @@ class DeformableContact(_ContactTerm):
     largest |gap| accepted, by default twice the larger mean facet edge of the two surfaces;
     facet_tolerance is how far outside [-1, 1]^2 a projection may fall and still count (so that
     nodes right over a facet edge are not lost between the two facets).
+
+    ``smooth_master=True`` replaces the closest-facet projection by the vertex blend of the
+    rigid bones (:func:`femuscle.contact.penalty.blend_deformable_pairs`): the gap is a C2 blend
+    of the master vertices' osculating quadrics (vertices whose normal faces the same way as
+    the slave node's are left out), so the contact force turns smoothly round the
+    master's edges instead of switching between facets (a node pressed onto a convex edge of
+    the closest-facet master sees its force jump by the angle between the facets and, deeper
+    than a facet, falls through the edge). The vertices move with the mesh; their normals and
+    curvatures are held fixed within a Newton solve (taken at the start of each trial step),
+    so the energy that Newton minimises is exact and smooth. After convergence they are
+    recomputed, and Newton runs again (as for an AL update, at most ``normal_max_updates``
+    times in a step) while any normal has turned by more than ``normal_tolerance`` (rad).
+    smoothing_radius (m): the blend's tangential radius h (default twice the master's mean
+    facet edge).
     """
 
     def __init__(self, slave_surface: QuadSurface, master_surface: QuadSurface, *,
@@ -360,7 +396,9 @@ class DeformableContact(_ContactTerm):
                  penalty: float | None = None, penalty_scale: float = 1.0,
                  search_radius: float | None = None, search_margin: float = 0.5,
                  facet_tolerance: float = 1e-3, al_tolerance: float | None = None,
-                 al_max_iter: int = 20, name: str | None = None) -> None:
+                 al_max_iter: int = 20, smooth_master: bool = False,
+                 smoothing_radius: float | None = None, normal_tolerance: float = 0.02,
+                 normal_max_updates: int = 3, name: str | None = None) -> None:
         name = name or f"contact({slave_surface.name}/{master_surface.name})"
         for s in (slave_surface, master_surface):
             if not isinstance(s, QuadSurface):
@@ -390,23 +428,110 @@ class DeformableContact(_ContactTerm):
         self.facet_tolerance = float(facet_tolerance)
         self.two_pass = bool(two_pass)
         self._time = 0.0
-        self._searches = [DeformableSearch(m.faces, ps.slave, r, search_margin * r)
-                          for (s, m), ps in zip(sides, passes)]
+        self.smooth_master = bool(smooth_master)
+        if self.smooth_master:
+            h = (2.0 * max(m.mean_edge_length() for _, m in sides) if smoothing_radius is None
+                 else float(smoothing_radius))
+            for v, lab in ((h, "smoothing_radius"), (normal_tolerance, "normal_tolerance")):
+                if not (np.isfinite(v) and v > 0):
+                    raise ParameterError(f"{name}: {lab} must be > 0, got {v}")
+            self.smoothing_radius = h
+            self.normal_tolerance = float(normal_tolerance)
+            self._searches = [DeformableVertexSearch(m.nodes, ps.slave, float(np.hypot(h, r)),
+                                                     search_margin * r)
+                              for (s, m), ps in zip(sides, passes)]
+            self.normal_max_updates = int(normal_max_updates)
+            if self.normal_max_updates < 0:
+                raise ParameterError(f"{name}: normal_max_updates must be >= 0")
+            # per side: master vertex normals, curvatures and slave normals, held in a solve
+            self._frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+            self.n_normal_updates = 0  # over the whole run
+            self._n_normal = 0  # in the current step
+            self._normal_lag = 0.0
+        else:
+            self._searches = [DeformableSearch(m.faces, ps.slave, r, search_margin * r)
+                              for (s, m), ps in zip(sides, passes)]
+
+    def _master_frames(self, x: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per side: master vertex normals and curvatures, and the slave nodes' normals."""
+        out = []
+        for (s, m), ps in zip(self.sides, self.passes):
+            vn, vc = m.vertex_frames(x)
+            sn, _ = s.vertex_frames(x, curvature=False)
+            out.append((vn, vc, np.ascontiguousarray(sn[np.searchsorted(s.nodes, ps.slave)])))
+        return out
 
     def _pairs(self, x: np.ndarray, time: float):
         self._time = time
+        if self.smooth_master and self._frames is None:
+            self._frames = self._master_frames(x)
         out = []
-        for (s, m), ps, se in zip(self.sides, self.passes, self._searches):
+        for k, ((s, m), ps, se) in enumerate(zip(self.sides, self.passes, self._searches)):
             se.update(x)
-            g, grad, hess, valid, pn, _, _ = pk.quad_pairs(
-                x, ps.slave, se.ptr, se.idx, m.faces, self.search_radius, self.facet_tolerance)
+            if self.smooth_master:
+                vn, vc, sn = self._frames[k]
+                g, grad, hess, valid, pn = pk.blend_deformable_pairs(
+                    x, ps.slave, sn, se.ptr, se.idx, m.nodes, vn, vc, self.smoothing_radius,
+                    self.search_radius)
+            else:
+                g, grad, hess, valid, pn, _, _ = pk.quad_pairs(
+                    x, ps.slave, se.ptr, se.idx, m.faces, self.search_radius, self.facet_tolerance)
             out.append((g, grad, hess, valid, pn))
         return out
 
     def _prepare(self, x: np.ndarray, time: float) -> None:
         self._time = time
+        if self.smooth_master:
+            self._frames = self._master_frames(x)
+            self._n_normal = 0
+            self._normal_lag = 0.0
         for se in self._searches:
             se.update(x)
+
+    def augment(self, x: np.ndarray, time: float) -> bool:
+        """The AL update of the base class; with ``smooth_master`` also the refresh of the
+        master's vertex normals and curvatures at the converged state: with every AL update,
+        and on its own (True: Newton again) when any normal has turned by more than
+        ``normal_tolerance`` since they were taken, at most ``normal_max_updates`` times per
+        step (the refresh can cycle where a slave corner presses on a master edge: the edge's
+        normals follow the force that they direct). The angle left at the end is reported as
+        ``max_normal_lag`` (rad) in the step summary. (Refreshing only once the multipliers had
+        settled stopped the seed-parameter coarse rf_vi at 94.1 deg; with them it reaches 100.)"""
+        updated = super().augment(x, time)
+        if not self.smooth_master:
+            return updated
+        new = self._master_frames(self._check_x(x))
+        if updated:
+            # the multipliers' new solve starts from the current normals too (not counted)
+            self._frames = new
+            self._normal_lag = 0.0
+            return True
+        # master normals only (the slave normals enter through the facing weight, whose ramp
+        # is 60 deg wide); 1 - cos(angle) compared, no arccos round-off near 0
+        cos_min = min(float(np.min(np.einsum("ij,ij->i", a[0], b[0])))
+                      for a, b in zip(new, self._frames))
+        self._normal_lag = float(np.arccos(np.clip(cos_min, -1.0, 1.0)))
+        refresh = 1.0 - cos_min > 1.0 - np.cos(self.normal_tolerance)
+        if refresh and self._n_normal < self.normal_max_updates:
+            self._frames = new
+            self._normal_lag = 0.0
+            # a new master surface: the AL loop's history (its stall test) starts over
+            self._pen_last_update = np.inf
+            self._n_rises = 0
+            self._al_stalled = False
+            self._n_normal += 1
+            self.n_normal_updates += 1
+            self.last_update = (f"{self.name}: master normals turned by up to "
+                                f"{np.degrees(np.arccos(np.clip(cos_min, -1, 1))):.2f} deg")
+            return True
+        return False
+
+    def _compute_summary(self, x: np.ndarray, time: float) -> dict[str, float]:
+        out = super()._compute_summary(x, time)
+        if self.smooth_master:
+            out["normal_updates"] = float(self._n_normal)
+            out["max_normal_lag"] = float(self._normal_lag)
+        return out
 
     def _force_nodes(self) -> np.ndarray:
         return self.sides[0][0].nodes
@@ -422,6 +547,14 @@ class DeformableContact(_ContactTerm):
         for (s, m), ps, se in zip(self.sides, self.passes, self._searches):
             if se.idx.size == 0:
                 continue
+            if self.smooth_master:
+                # (P, 2): every pair within {slave} + its candidate vertices
+                for i in range(ps.slave.size):
+                    grp = np.concatenate([[ps.slave[i]], m.nodes[se.idx[se.ptr[i]:se.ptr[i + 1]]]])
+                    a, b = np.meshgrid(grp, grp, indexing="ij")
+                    rows.append(np.column_stack([a.ravel(), b.ravel()]))
+                continue
             sl = np.repeat(ps.slave, np.diff(se.ptr))
             rows.append(np.column_stack([sl, m.faces[se.idx]]))
-        return np.vstack(rows) if rows else np.zeros((0, 5), dtype=np.int64)
+        width = 2 if self.smooth_master else 5
+        return np.vstack(rows) if rows else np.zeros((0, width), dtype=np.int64)

@@ -309,7 +309,8 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
                 def make(s_, m_):
                     return DeformableContact(s_, m_, two_pass=c.two_pass, bulk_modulus=K, shear_modulus=mu,
                                              penalty_scale=c.penalty_scale, search_radius=c.search_radius_m,
-                                             al_tolerance=c.al_tolerance_m, name=label)
+                                             al_tolerance=c.al_tolerance_m, smooth_master=c.smooth_master,
+                                             smoothing_radius=c.smoothing_radius_m, name=label)
                 term, bad = _without_initial_overlap(
                     lambda bad: make(_drop_nodes(slave, bad), _drop_nodes(master, bad)) if bad.size
                     else make(slave, master), x0, c.exclude_initial_overlap)

@@ -351,7 +351,8 @@ class NewtonSolver:
                 conv_d = du_norm <= s.dtol * max(inc_norm, 1e-300)
                 if (conv_r and conv_e and conv_d) or r_norm <= atol:
                     x = self.model.mesh.nodes + u.reshape(-1, 3)
-                    if any(term.augment(x, t1) for term in pb.terms):
+                    upd = next((term for term in pb.terms if term.augment(x, t1)), None)
+                    if upd is not None:
                         R, data, Kt, en, jmin = self._evaluate(u, t1, act, True)
                         r_norm = float(np.linalg.norm(R[free]))
                         r_ref = max(r_ref, r_norm)
@@ -359,7 +360,9 @@ class NewtonSolver:
                         last_du = None
                         # each multiplier update starts a new equilibrium solve with its own
                         # iteration budget (the terms bound the number of updates per increment)
-                        self.log(f"    contact multipliers updated after {it - it_pass} iterations: |R| {r_norm:.3e} N")
+                        why = getattr(upd, "last_update", "")
+                        self.log(f"    contact multipliers updated after {it - it_pass} iterations: |R| {r_norm:.3e} N"
+                                 + (f" ({why})" if why else ""))
                         it_pass = it
                         continue
                     return u, it, history, act

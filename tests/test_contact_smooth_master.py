@@ -1,0 +1,267 @@
+"""Smoothed deformable master (``DeformableContact(smooth_master=True)``): the vertex blend of
+moving master vertices with frozen normals. Exact derivatives by finite differences, the gap of
+a flat master in closed form, a force that turns continuously round a convex edge (where the
+closest-facet projection jumps), the normal refresh after convergence, and the solver."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from femuscle.contact import penalty as pk
+from femuscle.contact.surfaces import QuadSurface
+from femuscle.contact.term import DeformableContact
+from femuscle.errors import ParameterError
+from femuscle.materials import NeoHookean
+from femuscle.mesh.box import box_mesh
+from femuscle.mesh.hexmesh import HexMesh
+from femuscle.model import Model
+from femuscle.solve.newton import SolverSettings, solve
+from femuscle.solve.problem import Dirichlet, Problem, Step
+
+from test_contact_common import fd_check, perturb, two_blocks
+
+L = 0.01  # m
+K, MU = 1.0e6, 1.0e4  # Pa
+QUIET = SolverSettings(progress=False)
+
+
+def _box_and_point(n=4):
+    """A master box [0, L]^3 (n^3 elements) and one extra free node (the slave) in one mesh;
+    returns mesh, master surface (the whole box boundary) and the slave's node id."""
+    box = box_mesh(n, n, n, (L, L, L))
+    # a degenerate-free dummy element carries the slave node: a small cube far away whose first
+    # node is moved next to the box by the tests (only its position matters to the kernel)
+    far = box_mesh(1, 1, 1, (0.1 * L, 0.1 * L, 0.1 * L), origin=(5 * L, 5 * L, 5 * L))
+    mesh = HexMesh(nodes=np.vstack([box.nodes, far.nodes]),
+                   cells=np.vstack([box.cells, far.cells + box.n_nodes]))
+    master = QuadSurface.from_mesh(mesh, elements=np.arange(box.n_elements), name="box")
+    return mesh, master, box.n_nodes
+
+
+def _gap(master, x, slave_id, h, slave_normal):
+    """Blended gap, gradient and validity of one slave node (outward normal ``slave_normal``)
+    against every vertex of the master at positions x."""
+    vn, vc = master.vertex_frames(x)
+    cand = np.arange(master.nodes.size, dtype=np.int64)
+    ptr = np.array([0, cand.size], dtype=np.int64)
+    sn = np.asarray(slave_normal, dtype=np.float64).reshape(1, 3)
+    sn = sn / np.linalg.norm(sn)
+    g, grad, _, valid, pn = pk.blend_deformable_pairs(
+        x, np.array([slave_id], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc, h, 2 * h)
+    return g[0], grad[0, :3], bool(valid[0])
+
+
+@pytest.mark.parametrize("two_pass", [False, True])
+def test_fd_exact_derivatives_equal_opposite_forces(two_pass):
+    mesh, ea, eb = two_blocks()
+    x = perturb(mesh.nodes, 0.004 * L, seed=3)
+    a = QuadSurface.from_mesh(mesh, elements=ea, name="A")
+    b = QuadSurface.from_mesh(mesh, elements=eb, name="B")
+    term = DeformableContact(a, b, two_pass=two_pass, bulk_modulus=K, shear_modulus=MU,
+                             smooth_master=True)
+    term.begin_step(x, 0.0)  # the normals are taken here and held through the FD evaluations
+    e, _, k = term.evaluate(x, 0.0)
+    assert e > 0 and k is not None
+    err_r, err_k, r0, k0 = fd_check(term, x, 0.0, h=1e-9)
+    assert err_r < 1e-6 and err_k < 1e-6, (err_r, err_k)
+    assert np.abs(k0 - k0.T).max() <= 1e-10 * np.abs(k0).max()
+    f = r0.reshape(-1, 3)
+    fa, fb = f[a.nodes].sum(axis=0), f[b.nodes].sum(axis=0)
+    # the gap depends on differences x_s - v_i only: exactly equal and opposite forces
+    assert np.linalg.norm(fa) > 0 and np.linalg.norm(fa + fb) <= 1e-10 * np.linalg.norm(fa)
+    # but the held normals do not rotate with the bodies, so the forces' net moment is not zero
+    # (the closest-facet pair's is, to round-off: test_contact_tangent). Measured 0.16 % of
+    # L sum|f| here; this bounds the defect, it is not a conservation check
+    mom = np.linalg.norm(np.cross(x, f).sum(axis=0))
+    assert 1e-8 * L * np.abs(f).sum() < mom <= 5e-3 * L * np.abs(f).sum()
+
+
+def test_kernel_fd_where_the_gap_fades_out_past_the_border():
+    """Kernel-level finite differences of g, its gradient and Hessian over every pair node, for
+    a slave past the border of an open master (the box's top face only), where the weights sum
+    to less than b_fade and the gap is blended towards the reach (the fade branch), and for
+    one well inside (the plain branch)."""
+    box = box_mesh(3, 3, 1, (L, L, L / 3))
+    top = np.column_stack([np.arange(9), np.ones(9, dtype=int)])
+    mesh = HexMesh(nodes=np.vstack([box.nodes, [[0.0, 0.0, 0.0]]]), cells=box.cells)
+    master = QuadSurface.from_mesh(mesh, face_set=top, name="top")
+    s = box.n_nodes
+    x0 = perturb(mesh.nodes, 0.02 * L, seed=5)
+    vn, vc = master.vertex_frames(x0)
+    h, r = 0.6 * L, 0.4 * L
+    cand = np.arange(master.nodes.size, dtype=np.int64)
+    ptr = np.array([0, cand.size], dtype=np.int64)
+    sn = np.array([[0.1, 0.0, -1.0]]) / np.hypot(0.1, 1.0)
+    seen = set()
+    for pos in ((1.45 * L, 0.5 * L, L / 3 - 0.01 * L), (0.5 * L, 0.45 * L, L / 3 - 0.02 * L)):
+        x = x0.copy()
+        x[s] = pos
+
+        def kern(xx):
+            return pk.blend_deformable_pairs(xx, np.array([s], dtype=np.int64), sn, ptr, cand,
+                                             master.nodes, vn, vc, h, r)
+
+        g, grad, hess, valid, pn = kern(x)
+        assert valid[0]
+        # the weight sum, written out here (flat vertex neighbourhoods aside, s = u·n + u·C u/2)
+        u = x[s] - x[master.nodes]
+        un = np.einsum("ij,ij->i", u, vn)
+        sv = un + 0.5 * np.einsum("ij,ijk,ik->i", u, vc, u)
+        t2 = np.einsum("ij,ij->i", u, u) - un ** 2
+        w = (np.clip(1 - t2 / h ** 2, 0, None) ** 3 * np.clip(1 - sv ** 2 / r ** 2, 0, None) ** 3
+             * np.array([pk.facing_weight(sn[0], n) for n in vn]))
+        seen.add(bool(w.sum() < 0.5))
+        nodes = pn[0]
+        k = 3 * nodes.size
+        fd_g, fd_h = np.zeros(k), np.zeros((k, k))
+        step = 1e-7 * L
+        for c in range(k):
+            xp, xm = x.copy(), x.copy()
+            if c >= 3 and nodes[c // 3] == s:
+                continue  # padding column
+            xp[nodes[c // 3], c % 3] += step
+            xm[nodes[c // 3], c % 3] -= step
+            gp, grp, _, _, pnp = kern(xp)
+            gm, grm, _, _, pnm = kern(xm)
+            assert np.array_equal(pnp, pn) and np.array_equal(pnm, pn)
+            fd_g[c] = (gp[0] - gm[0]) / (2 * step)
+            fd_h[:, c] = (grp[0] - grm[0]) / (2 * step)
+        used = np.ones(k, dtype=bool)
+        used[3:] = np.repeat(nodes[1:] != s, 3)
+        np.testing.assert_allclose(fd_g[used], grad[0][used], atol=1e-6 * np.abs(grad[0]).max())
+        np.testing.assert_allclose(fd_h[np.ix_(used, used)], hess[0][np.ix_(used, used)],
+                                   atol=1e-5 * np.abs(hess[0]).max())
+    assert seen == {True, False}  # both branches were checked
+
+
+def test_flat_master_gap_is_the_distance_to_the_plane():
+    """All vertex normals of a flat face are equal and its curvature zero: the blend is the
+    plane itself, above it and below it, where no edge vertex is within the smoothing radius
+    (h just over one facet edge, L / 6; the vertices within h have flat neighbourhoods, so
+    zero curvature). The side faces' vertices (perpendicular normals) and the bottom face's
+    (a box thinner than the normal reach 2 h) have no weight: facing_weight."""
+    mesh, master, s = _box_and_point(n=6)
+    for px, py in ((0.5, 0.5), (0.45, 0.55), (0.53, 0.47)):
+        for d in (0.1 * L, 0.02 * L, -0.05 * L):
+            x = mesh.nodes.copy()
+            x[s] = (px * L, py * L, L + d)
+            g, grad, ok = _gap(master, x, s, h=0.18 * L, slave_normal=(0, 0, -1))
+            assert ok
+            assert g == pytest.approx(d, abs=1e-12 * L)
+            np.testing.assert_allclose(grad, [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_force_turns_continuously_round_a_convex_edge():
+    """A slave node at 0.1 L from the box's edge x = L, z = L, swept round it from just above
+    the top face through the inside of the corner to just outside the side face: the blended
+    gap and its gradient (the force direction) turn smoothly from +z to +x; the closest-facet
+    projection flips from one face normal to the other at the corner's bisector."""
+    mesh, master, s = _box_and_point()
+    edge = np.array([L, 0.5 * L, L])
+    rho = 0.1 * L
+    phis = np.radians(np.linspace(170.0, 280.0, 241))  # 180: on the top face, 270: on the side
+    grads, gaps, facet_normals = [], [], []
+    for phi in phis:
+        x = mesh.nodes.copy()
+        x[s] = edge + rho * np.array([np.cos(phi), 0.0, np.sin(phi)])
+        g, grad, ok = _gap(master, x, s, h=0.5 * L, slave_normal=(-1, 0, -1))
+        assert ok
+        grads.append(grad / np.linalg.norm(grad))
+        gaps.append(g)
+        nf = master.faces.shape[0]
+        _, gr, _, v, _, _, _ = pk.quad_pairs(x, np.array([s], dtype=np.int64),
+                                             np.array([0, nf], dtype=np.int64),
+                                             np.arange(nf, dtype=np.int64), master.faces, L, 1e-3)
+        facet_normals.append(gr[0, :3] if v[0] else np.full(3, np.nan))
+    grads = np.array(grads)
+    turn = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", grads[1:], grads[:-1]), -1, 1)))
+    assert turn.max() < 3.0, turn.max()  # 241 samples over 110 deg: a smooth turn
+    assert np.abs(np.diff(gaps)).max() < 0.02 * rho
+    # the direction turns one way only, from mostly +z to mostly +x (the blend rounds the edge
+    # over about h, so the ends of a sweep at 0.1 L from it are not yet the face normals)
+    ang = np.degrees(np.arctan2(grads[:, 0], grads[:, 2]))
+    assert np.all(np.diff(ang) > 0) and ang[0] < 30.0 and ang[-1] > 60.0, (ang[0], ang[-1])
+    assert np.abs(grads[:, 1]).max() < 1e-3
+    assert min(gaps) < -0.5 * rho  # the sweep really goes inside
+    fn = np.array(facet_normals)
+    both = ~np.isnan(fn[1:, 0]) & ~np.isnan(fn[:-1, 0])
+    fturn = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", fn[1:][both], fn[:-1][both]), -1, 1)))
+    assert fturn.max() > 80.0  # the facet projection jumps by the edge angle
+
+
+def test_normals_refresh_after_convergence_and_bad_values():
+    mesh, ea, eb = two_blocks()
+    a = QuadSurface.from_mesh(mesh, elements=ea, name="A")
+    b = QuadSurface.from_mesh(mesh, elements=eb, name="B")
+    term = DeformableContact(a, b, two_pass=False, bulk_modulus=K, shear_modulus=MU,
+                             smooth_master=True, normal_tolerance=0.01)
+    x0 = mesh.nodes.copy()
+    term.begin_step(x0, 0.0)
+    assert term.augment(x0, 0.0) is False  # nothing has turned
+    # bend the master (B): its normals turn by more than the tolerance -> Newton again, once
+    xb = x0.copy()
+    xb[b.nodes, 2] += 0.05 * (xb[b.nodes, 0] - xb[b.nodes, 0].mean())
+    assert term.augment(xb, 0.0) is True and term.n_normal_updates == 1
+    assert term.augment(xb, 0.0) is False
+    term.evaluate(xb, 0.0)  # the summary is of the last evaluated state
+    assert term.step_summary()["normal_updates"] == 1
+    # at most normal_max_updates refreshes per step; the angle left is reported
+    term.normal_max_updates = 1
+    xc = xb.copy()
+    xc[b.nodes, 2] -= 0.1 * (xb[b.nodes, 0] - xb[b.nodes, 0].mean())
+    assert term.augment(xc, 0.0) is False
+    term.evaluate(xc, 0.0)
+    lag = term.step_summary()["max_normal_lag"]
+    assert lag > 0.01
+    term.begin_step(xc, 0.0)  # a new step takes the normals afresh and may refresh again
+    assert term.step_summary()["normal_updates"] == 0
+    for kw in ({"smoothing_radius": -1.0}, {"normal_tolerance": 0.0}, {"normal_max_updates": -1}):
+        with pytest.raises(ParameterError):
+            DeformableContact(a, b, bulk_modulus=K, smooth_master=True, **kw)
+
+
+def _stacked_blocks():
+    a = box_mesh(3, 3, 3, (L, L, L))
+    b = box_mesh(2, 2, 2, (0.8 * L, 0.8 * L, L), origin=(0.1 * L, 0.1 * L, L))
+    mesh = HexMesh(nodes=np.vstack([a.nodes, b.nodes]), cells=np.vstack([a.cells, b.cells + a.n_nodes]))
+    sa = QuadSurface.from_mesh(mesh, elements=np.arange(a.n_elements), name="A")
+    sb = QuadSurface.from_mesh(mesh, elements=a.n_elements + np.arange(b.n_elements), name="B")
+    return mesh, a, b, sa, sb
+
+
+def test_block_pressed_and_slid_over_the_masters_edge():
+    """B pressed 0.2 mm into A (the master), then slid 2 mm along x so that part of it passes
+    over A's edge at x = L: every step converges, penetration stays bounded by the AL
+    tolerance, forces stay equal and opposite and the contact force balances B's support."""
+    mesh, a, b, sa, sb = _stacked_blocks()
+    delta = 2e-4
+    a_bot = np.flatnonzero(mesh.nodes[:, 2] == 0.0)
+    b_top = a.n_nodes + b.node_sets["zmax"]
+    term = DeformableContact(sb, sa, two_pass=False, bulk_modulus=K, shear_modulus=MU,
+                             al_tolerance=2e-2 * delta, smooth_master=True)
+    model = Model(mesh, {"nh": NeoHookean(mu=MU, bulk_modulus=3 * MU)})
+
+    def b_u(t):
+        return np.array([0.002 * max(t - 1, 0), 0.0, -delta * min(t, 1)])
+
+    pb = Problem(model, dirichlet=[Dirichlet(a_bot, "xyz", 0.0, name="a_bot"),
+                                   Dirichlet(b_top, "xyz", b_u, name="b_top")], terms=[term])
+    forces = {}
+
+    class _Forces:
+        # taken when each step is emitted: the master normals are those of that step's solve
+        def on_step(self, r, solver):
+            forces[r.index] = -term.evaluate(mesh.nodes + r.u, r.time)[1].reshape(-1, 3)
+
+    res = solve(pb, [Step(1.0, dt=0.5), Step(2.0, dt=0.1, dt_max=0.1)], QUIET,
+                callbacks=[_Forces()])
+    assert abs(res[-1].time - 2.0) < 1e-12
+    for r in res[1:]:
+        assert r.term_summary["max_penetration"] <= 2e-2 * delta * 1.0001
+        f = forces[r.index]
+        fa, fb = f[: a.n_nodes].sum(axis=0), f[a.n_nodes:].sum(axis=0)
+        assert np.linalg.norm(fa + fb) <= 1e-8 * np.linalg.norm(fa)
+        np.testing.assert_allclose(fb, -r.reactions["b_top"], rtol=1e-6, atol=1e-6 * abs(fb[2]))
+    x = mesh.nodes + res[-1].u
+    assert x[a.n_nodes + b.node_sets["zmax"], 0].max() > L  # really over the edge
