@@ -112,6 +112,39 @@ def _wend(z):
 
 
 @nb.njit(cache=True)
+def _blend_vertex(u, nv, cv, ih2, ir2, dw, ds, d2w, gza, gzb):
+    """One vertex's local surface and weight in :func:`blend_gap` as functions of u = x - v:
+    returns (w, s) and fills dw = dw/du, ds = ds/du, d2w = d2w/du2 (3,), (3,), (3, 3) (d2s is
+    the curvature cv); gza, gzb are (3,) work arrays. w = 0: no contribution (the arrays are
+    then not filled)."""
+    un = u[0] * nv[0] + u[1] * nv[1] + u[2] * nv[2]
+    t2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2] - un * un
+    fa, da, dda = _wend(t2 * ih2)
+    if fa == 0.0:
+        return 0.0, 0.0
+    s = un
+    for k in range(3):
+        cu = cv[k, 0] * u[0] + cv[k, 1] * u[1] + cv[k, 2] * u[2]
+        s += 0.5 * u[k] * cu
+        ds[k] = nv[k] + cu
+    fb, db, ddb = _wend(s * s * ir2)
+    if fb == 0.0:
+        return 0.0, s
+    for k in range(3):
+        gza[k] = 2.0 * ih2 * (u[k] - un * nv[k])  # grad of t^2/h^2
+        gzb[k] = 2.0 * ir2 * s * ds[k]  # grad of s^2/r^2
+        dw[k] = da * fb * gza[k] + fa * db * gzb[k]
+    for k in range(3):
+        for l in range(3):
+            pkl = ((1.0 if k == l else 0.0) - nv[k] * nv[l]) * 2.0 * ih2
+            bkl = 2.0 * ir2 * (ds[k] * ds[l] + s * cv[k, l])
+            d2w[k, l] = (dda * fb * gza[k] * gza[l] + fa * ddb * gzb[k] * gzb[l]
+                         + da * db * (gza[k] * gzb[l] + gzb[k] * gza[l])
+                         + da * fb * pkl + fa * db * bkl)
+    return fa * fb, s
+
+
+@nb.njit(cache=True)
 def blend_gap(x, cand, vertices, vnormals, vcurv, h, r):
     """Gap of point x (3,) against the blended local surfaces of the vertices ``cand``.
 
@@ -136,30 +169,16 @@ def blend_gap(x, cand, vertices, vnormals, vcurv, h, r):
     gza = np.empty(3)
     gzb = np.empty(3)
     gw = np.empty(3)
+    hw = np.empty((3, 3))
     ih2 = 1.0 / (h * h)
     ir2 = 1.0 / (r * r)
     for c in range(cand.size):
         i = cand[c]
         for k in range(3):
             u[k] = x[k] - vertices[i, k]
-        un = u[0] * vnormals[i, 0] + u[1] * vnormals[i, 1] + u[2] * vnormals[i, 2]
-        t2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2] - un * un
-        fa, da, dda = _wend(t2 * ih2)
-        if fa == 0.0:
+        w, s = _blend_vertex(u, vnormals[i], vcurv[i], ih2, ir2, gw, gs, hw, gza, gzb)
+        if w == 0.0:
             continue
-        s = un
-        for k in range(3):
-            cu = vcurv[i, k, 0] * u[0] + vcurv[i, k, 1] * u[1] + vcurv[i, k, 2] * u[2]
-            s += 0.5 * u[k] * cu
-            gs[k] = vnormals[i, k] + cu  # grad s; hess s = C
-        fb, db, ddb = _wend(s * s * ir2)
-        if fb == 0.0:
-            continue
-        w = fa * fb
-        for k in range(3):
-            gza[k] = 2.0 * ih2 * (u[k] - un * vnormals[i, k])  # grad of t^2/h^2
-            gzb[k] = 2.0 * ir2 * s * gs[k]  # grad of s^2/r^2
-            gw[k] = da * fb * gza[k] + fa * db * gzb[k]
         a_sum += w * s
         b_sum += w
         for k in range(3):
@@ -167,13 +186,8 @@ def blend_gap(x, cand, vertices, vnormals, vcurv, h, r):
             gb[k] += gw[k]
         for k in range(3):
             for l in range(3):
-                pkl = ((1.0 if k == l else 0.0) - vnormals[i, k] * vnormals[i, l]) * 2.0 * ih2
-                bkl = 2.0 * ir2 * (gs[k] * gs[l] + s * vcurv[i, k, l])
-                hw = (dda * fb * gza[k] * gza[l] + fa * ddb * gzb[k] * gzb[l]
-                      + da * db * (gza[k] * gzb[l] + gzb[k] * gza[l])
-                      + da * fb * pkl + fa * db * bkl)
-                ha[k, l] += hw * s + gw[k] * gs[l] + gs[k] * gw[l] + w * vcurv[i, k, l]
-                hb[k, l] += hw
+                ha[k, l] += hw[k, l] * s + gw[k] * gs[l] + gs[k] * gw[l] + w * vcurv[i, k, l]
+                hb[k, l] += hw[k, l]
     if b_sum <= 1e-12:
         return False, 0.0, np.zeros(3), np.zeros((3, 3))
     g = a_sum / b_sum
@@ -440,42 +454,6 @@ def quad_pairs(x, slave, cand_ptr, cand_idx, faces, r_search, tol):
 # deformable master smoothed by the vertex blend (moving vertices, frozen normals)
 # --------------------------------------------------------------------------------------------
 @nb.njit(cache=True)
-def _blend_vertex(u, nv, cv, ih2, ir2):
-    """One vertex's local surface and weight in :func:`blend_gap` as functions of u = x - v:
-    returns (w, s, dw (3,), ds (3,), d2w (3, 3)); d2s = cv. w = 0 means no contribution."""
-    un = u[0] * nv[0] + u[1] * nv[1] + u[2] * nv[2]
-    t2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2] - un * un
-    fa, da, dda = _wend(t2 * ih2)
-    dw = np.zeros(3)
-    ds = np.empty(3)
-    d2w = np.zeros((3, 3))
-    if fa == 0.0:
-        return 0.0, 0.0, dw, ds, d2w
-    s = un
-    for k in range(3):
-        cu = cv[k, 0] * u[0] + cv[k, 1] * u[1] + cv[k, 2] * u[2]
-        s += 0.5 * u[k] * cu
-        ds[k] = nv[k] + cu
-    fb, db, ddb = _wend(s * s * ir2)
-    if fb == 0.0:
-        return 0.0, s, dw, ds, d2w
-    gza = np.empty(3)
-    gzb = np.empty(3)
-    for k in range(3):
-        gza[k] = 2.0 * ih2 * (u[k] - un * nv[k])
-        gzb[k] = 2.0 * ir2 * s * ds[k]
-        dw[k] = da * fb * gza[k] + fa * db * gzb[k]
-    for k in range(3):
-        for l in range(3):
-            pkl = ((1.0 if k == l else 0.0) - nv[k] * nv[l]) * 2.0 * ih2
-            bkl = 2.0 * ir2 * (ds[k] * ds[l] + s * cv[k, l])
-            d2w[k, l] = (dda * fb * gza[k] * gza[l] + fa * ddb * gzb[k] * gzb[l]
-                         + da * db * (gza[k] * gzb[l] + gzb[k] * gza[l])
-                         + da * fb * pkl + fa * db * bkl)
-    return fa * fb, s, dw, ds, d2w
-
-
-@nb.njit(cache=True)
 def facing_weight(ns, nv):
     """Weight factor (0..1) of a master vertex with normal nv for a slave node with normal ns:
     1 where the surfaces face each other within 60 deg (-ns·nv >= 1/2), 0 where they are
@@ -522,6 +500,8 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
     for i in nb.prange(n):
         xs = x[slave[i]]
         u = np.empty(3)
+        wk = np.empty((4, 3))
+        wm = np.empty((3, 3))
         for c in range(cand_ptr[i], cand_ptr[i + 1]):
             vi = cand_idx[c]
             if vert_nodes[vi] == slave[i]:
@@ -531,7 +511,8 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
             cf = facing_weight(snormals[i], vnormals[vi])
             if cf == 0.0:
                 continue
-            w, _, _, _, _ = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2)
+            w, _ = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, wk[0], wk[1], wm,
+                                 wk[2], wk[3])
             if w > 0.0:
                 count[i] += 1
     mmax = 0
@@ -551,6 +532,11 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
             continue
         xs = x[s_node]
         u = np.empty(3)
+        dw = np.empty(3)
+        ds = np.empty(3)
+        d2w = np.empty((3, 3))
+        gza = np.empty(3)
+        gzb = np.empty(3)
         s_all = np.empty(m)
         w_all = np.empty(m)
         da = np.empty((m, 3))
@@ -567,7 +553,7 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
             cf = facing_weight(snormals[i], vnormals[vi])
             if cf == 0.0:
                 continue
-            w, s, dw, ds, d2w = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2)
+            w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, dw, ds, d2w, gza, gzb)
             if w <= 0.0:
                 continue
             w *= cf
