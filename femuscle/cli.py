@@ -103,17 +103,36 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         ap.print_help()
         return 2
-    from femuscle.errors import FemuscleError
+    from femuscle.errors import FemuscleError, interrupt_cause
 
+    _terminate_as_interrupt()
     try:
         return int(args.func(args) or 0)
     except FemuscleError as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"femuscle: error: {msg}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
+    except BaseException as exc:
+        if interrupt_cause(exc) is None:
+            raise
         print("femuscle: interrupted; finished steps are kept", file=sys.stderr)
         return 130
+
+
+def _terminate_as_interrupt() -> None:
+    """Treat SIGTERM (a batch system's or ``timeout``'s stop) like Ctrl-C, so that a run records
+    how it ended in summary.json and keeps its finished steps instead of dying mid-write (the
+    outputs are written atomically either way). Only possible from the main thread."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def _raise(signum, frame):
+        raise KeyboardInterrupt(f"terminated by signal {signum}")
+
+    signal.signal(signal.SIGTERM, _raise)
 
 
 if __name__ == "__main__":  # pragma: no cover

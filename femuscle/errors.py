@@ -62,3 +62,24 @@ class ConvergenceError(FemuscleError):
         super().__init__(message)
         self.last_converged = last_converged
         self.load = load
+
+
+def interrupt_cause(exc: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt (Ctrl-C, or SIGTERM in ``femuscle run``) behind ``exc``, if any:
+    ``exc`` itself or one in its chain of causes/contexts. An interrupt that lands inside a
+    library call (e.g. numba unpickling a cached constant) can reach us wrapped in another
+    exception; it is still an interruption, not a failure of the run."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def failure_message(exc: BaseException) -> str:
+    """summary.json's message for a run that ended by an exception: the interruption behind it
+    when there is one (however wrapped), else the exception itself ("Type: text")."""
+    cause = interrupt_cause(exc) or exc
+    return f"{type(cause).__name__}: {cause}"

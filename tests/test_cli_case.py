@@ -132,3 +132,50 @@ def test_existing_results_folder_needs_force(tmp_path):
     assert main(["run", str(BLOCK), "--out", str(out), "--quiet"]) == 2
     assert (out / "summary.json").read_text() == stamp  # nothing written over
     assert main(["run", str(BLOCK), "--out", str(out), "--quiet", "--force"]) == 0
+
+
+def test_sigterm_is_recorded_and_keeps_finished_steps(tmp_path):
+    """A run stopped with SIGTERM (batch systems, ``timeout``) ends like Ctrl-C: exit code 130,
+    summary.json says how it ended, and every step it finished is kept."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    case = Path(__file__).resolve().parents[1] / "cases" / "rectus_femoris_coarse.toml"
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "femuscle.cli", "run", str(case), "--out", str(out),
+                             "--quiet", "--threads", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    t0 = time.time()
+    while not (out / "steps" / "step_0004.vtu").exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() - t0 < 300
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted; finished steps are kept" in err and "Traceback" not in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and "terminated by signal" in s["message"]
+    entries = read_pvd(out / "run.pvd")
+    assert entries and all((out / f).exists() for _, f in entries)
+    assert (out / "checkpoint" / "state.npz").exists()
+
+
+def test_an_interrupt_wrapped_by_a_library_is_still_an_interrupt():
+    """Ctrl-C / SIGTERM landing inside a library call can surface as another exception caused by
+    the KeyboardInterrupt: it is reported as the interruption (exit 130), not as a failure."""
+    from femuscle.errors import failure_message, interrupt_cause
+
+    try:
+        try:
+            raise KeyboardInterrupt("terminated by signal 15")
+        except KeyboardInterrupt as ki:
+            raise SystemError("returned a result with an exception set") from ki
+    except SystemError as exc:
+        wrapped = exc
+    assert isinstance(interrupt_cause(wrapped), KeyboardInterrupt)
+    assert failure_message(wrapped) == "KeyboardInterrupt: terminated by signal 15"
+    assert interrupt_cause(ValueError("x")) is None and failure_message(ValueError("x")) == "ValueError: x"

@@ -142,7 +142,7 @@ class ResultsWriter:
     def record_run(self, run, quiet: bool = False) -> int:
         """Call ``run()`` (the solve) and record in summary.json how it ended: "converged",
         "unconverged" (ConvergenceError, re-raised) or "failed" (anything else, re-raised)."""
-        from femuscle.errors import ConvergenceError
+        from femuscle.errors import ConvergenceError, failure_message
 
         try:
             run()
@@ -150,7 +150,7 @@ class ResultsWriter:
             self.finish("unconverged", str(exc))
             raise
         except BaseException as exc:
-            self.finish("failed", f"{type(exc).__name__}: {exc}")
+            self.finish("failed", failure_message(exc))
             raise
         self.finish("converged")
         if not quiet:
