@@ -495,8 +495,10 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
     n = slave.size
     ih2 = 1.0 / (h * h)
     ir2 = 1.0 / (r * r)
-    # pass 1: the contributing vertices (w > 0) per slave, to size the pair arrays
+    # pass 1: the contributing candidates (w > 0) per slave, to size the pair arrays; their
+    # facing factors are kept for pass 2 (0: the candidate does not contribute)
     count = np.zeros(n, dtype=np.int64)
+    facing = np.zeros(cand_idx.size)
     for i in nb.prange(n):
         xs = x[slave[i]]
         u = np.empty(3)
@@ -506,15 +508,16 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
             vi = cand_idx[c]
             if vert_nodes[vi] == slave[i]:
                 continue
-            for k in range(3):
-                u[k] = xs[k] - x[vert_nodes[vi], k]
             cf = facing_weight(snormals[i], vnormals[vi])
             if cf == 0.0:
                 continue
+            for k in range(3):
+                u[k] = xs[k] - x[vert_nodes[vi], k]
             w, _ = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, wk[0], wk[1], wm,
                                  wk[2], wk[3])
             if w > 0.0:
                 count[i] += 1
+                facing[c] = cf
     mmax = 0
     for i in range(n):
         mmax = max(mmax, count[i])
@@ -545,17 +548,13 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
         d2b = np.empty((m, 3, 3))
         j = 0
         for c in range(cand_ptr[i], cand_ptr[i + 1]):
-            vi = cand_idx[c]
-            if vert_nodes[vi] == s_node:
-                continue
-            for k in range(3):
-                u[k] = xs[k] - x[vert_nodes[vi], k]
-            cf = facing_weight(snormals[i], vnormals[vi])
+            cf = facing[c]
             if cf == 0.0:
                 continue
+            vi = cand_idx[c]
+            for k in range(3):
+                u[k] = xs[k] - x[vert_nodes[vi], k]
             w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, dw, ds, d2w, gza, gzb)
-            if w <= 0.0:
-                continue
             w *= cf
             dw *= cf
             d2w *= cf

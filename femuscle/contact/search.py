@@ -36,20 +36,6 @@ def brute_force_candidates(n_points: int, n_facets: int) -> tuple[np.ndarray, np
     return ptr, idx
 
 
-def _moved_beyond(lists, xs: np.ndarray, xm: np.ndarray) -> bool:
-    """True (and the positions recorded) when the slave points xs and master points xm have
-    together moved more than ``lists.margin`` since the last rebuild (or there was none): the
-    Verlet-list test of the deformable searches."""
-    if lists._xs is not None:
-        ds = np.sqrt(np.max(np.sum((xs - lists._xs) ** 2, axis=1)))
-        dm = np.sqrt(np.max(np.sum((xm - lists._xm) ** 2, axis=1)))
-        if ds + dm <= lists.margin:
-            return False
-    lists._xs = xs.copy()
-    lists._xm = xm.copy()
-    return True
-
-
 class RigidSearch:
     """Verlet lists of the vertices of a rigid triangulated surface for body-frame slave points.
 
@@ -81,7 +67,33 @@ class RigidSearch:
         return True
 
 
-class DeformableSearch:
+class _MovingLists:
+    """Verlet lists (CSR ptr, idx per slave node) of a deforming master: the state and the
+    rebuild test the two deformable searches share."""
+
+    def __init__(self, slave: np.ndarray, margin: float) -> None:
+        self.slave = slave
+        self.margin = float(margin)
+        self._xs: np.ndarray | None = None
+        self._xm: np.ndarray | None = None
+        self.ptr = np.zeros(1, dtype=np.int64)
+        self.idx = np.zeros(0, dtype=np.int64)
+        self.n_rebuilds = 0
+
+    def _moved(self, xs: np.ndarray, xm: np.ndarray) -> bool:
+        """True (and the positions recorded) when the slave points xs and master points xm have
+        together moved more than ``margin`` since the last rebuild (or there was none)."""
+        if self._xs is not None:
+            ds = np.sqrt(np.max(np.sum((xs - self._xs) ** 2, axis=1)))
+            dm = np.sqrt(np.max(np.sum((xm - self._xm) ** 2, axis=1)))
+            if ds + dm <= self.margin:
+                return False
+        self._xs = xs.copy()
+        self._xm = xm.copy()
+        return True
+
+
+class DeformableSearch(_MovingLists):
     """Verlet lists of master quad facets for slave nodes, both deforming.
 
     Parameters: faces (F, 4) master facets (global node ids), slave (n,) slave node ids,
@@ -90,20 +102,14 @@ class DeformableSearch:
 
     def __init__(self, faces: np.ndarray, slave: np.ndarray, r_search: float,
                  margin: float) -> None:
+        super().__init__(slave, margin)
         self.faces = faces
-        self.slave = slave
         self.master_nodes = np.unique(faces)
         self.r_search = float(r_search)
-        self.margin = float(margin)
-        self._xs: np.ndarray | None = None
-        self._xm: np.ndarray | None = None
-        self.ptr = np.zeros(1, dtype=np.int64)
-        self.idx = np.zeros(0, dtype=np.int64)
-        self.n_rebuilds = 0
 
     def update(self, x: np.ndarray) -> bool:
         """Refresh the lists for nodal positions x (N, 3) if needed; True when rebuilt."""
-        if not _moved_beyond(self, x[self.slave], x[self.master_nodes]):
+        if not self._moved(x[self.slave], x[self.master_nodes]):
             return False
         xf = x[self.faces]  # (F, 4, 3)
         cen = xf.mean(axis=1)
@@ -114,7 +120,7 @@ class DeformableSearch:
         return True
 
 
-class DeformableVertexSearch:
+class DeformableVertexSearch(_MovingLists):
     """Verlet lists of master surface vertices for slave nodes, both deforming (the candidates
     of the smoothed deformable master, see ``DeformableContact(smooth_master=True)``).
 
@@ -127,19 +133,13 @@ class DeformableVertexSearch:
 
     def __init__(self, vertices: np.ndarray, slave: np.ndarray, reach: float,
                  margin: float) -> None:
+        super().__init__(slave, margin)
         self.vertices = vertices
-        self.slave = slave
         self.radius = float(reach + margin)
-        self.margin = float(margin)
-        self._xs: np.ndarray | None = None
-        self._xm: np.ndarray | None = None
-        self.ptr = np.zeros(1, dtype=np.int64)
-        self.idx = np.zeros(0, dtype=np.int64)
-        self.n_rebuilds = 0
 
     def update(self, x: np.ndarray) -> bool:
         """Refresh the lists for nodal positions x (N, 3) if needed; True when rebuilt."""
-        if not _moved_beyond(self, x[self.slave], x[self.vertices]):
+        if not self._moved(x[self.slave], x[self.vertices]):
             return False
         self.ptr, self.idx = ball_candidates(cKDTree(x[self.vertices]), x[self.slave], self.radius)
         self.n_rebuilds += 1

@@ -95,6 +95,9 @@ def _make_pass(surface: QuadSurface, nodes: np.ndarray | None, penalty: float | 
 class _ContactTerm(abc.ABC):
     """Shared ForceTerm machinery: assembly, AL updates, outputs."""
 
+    #: AL updates per step after which the penetration may not have fallen (see augment)
+    al_max_rises: int = 5
+
     def __init__(self, n_nodes: int, passes: list[_Pass], al_tolerance: float | None,
                  al_max_iter: int, name: str) -> None:
         if al_tolerance is not None and not (np.isfinite(al_tolerance) and al_tolerance > 0):
@@ -107,10 +110,7 @@ class _ContactTerm(abc.ABC):
         self.al_max_iter = int(al_max_iter)
         self.name = name
         self._n_aug = 0
-        self._pen_last_update = np.inf  # penetration (m) at the last AL update of this step
-        self._n_rises = 0  # AL updates in this step after which the penetration did not fall
-        self.al_max_rises = 5
-        self._al_stalled = False
+        self._restart_al_history()
         self._summary: dict[str, float] = {}
         self._last: tuple[np.ndarray, float] | None = None
 
@@ -158,10 +158,14 @@ class _ContactTerm(abc.ABC):
         for ps in self.passes:
             ps.lam = ps.lam_committed.copy()
         self._n_aug = 0
-        self._pen_last_update = np.inf
-        self._n_rises = 0
-        self._al_stalled = False
+        self._restart_al_history()
         self._prepare(self._check_x(x), time)
+
+    def _restart_al_history(self) -> None:
+        """Forget the AL loop's penetration history (the stall test of :meth:`augment`)."""
+        self._pen_last_update = np.inf  # penetration (m) at the last AL update
+        self._n_rises = 0  # AL updates after which the penetration did not fall
+        self._al_stalled = False
 
     def augment(self, x: np.ndarray, time: float) -> bool:
         """AL update lam <- <lam - eps g> when the largest penetration exceeds ``al_tolerance``
@@ -510,20 +514,19 @@ class DeformableContact(_ContactTerm):
         # is 60 deg wide); 1 - cos(angle) compared, no arccos round-off near 0
         cos_min = min(float(np.min(np.einsum("ij,ij->i", a[0], b[0])))
                       for a, b in zip(new, self._frames))
-        self._normal_lag = float(np.arccos(np.clip(cos_min, -1.0, 1.0)))
+        turned = float(np.arccos(np.clip(cos_min, -1.0, 1.0)))
         refresh = 1.0 - cos_min > 1.0 - np.cos(self.normal_tolerance)
         if refresh and self._n_normal < self.normal_max_updates:
             self._frames = new
             self._normal_lag = 0.0
             # a new master surface: the AL loop's history (its stall test) starts over
-            self._pen_last_update = np.inf
-            self._n_rises = 0
-            self._al_stalled = False
+            self._restart_al_history()
             self._n_normal += 1
             self.n_normal_updates += 1
             self.last_update = (f"{self.name}: master normals turned by up to "
-                                f"{np.degrees(np.arccos(np.clip(cos_min, -1, 1))):.2f} deg")
+                                f"{np.degrees(turned):.2f} deg")
             return True
+        self._normal_lag = turned
         return False
 
     def _compute_summary(self, x: np.ndarray, time: float) -> dict[str, float]:
