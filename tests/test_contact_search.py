@@ -278,3 +278,57 @@ def test_augmented_lagrangian_stops_when_penetration_stops_falling():
     assert not term.augment(x, 0.0)  # stays stopped for this step
     term.begin_step(x, 0.0)  # the next step starts afresh
     assert term.augment(x, 0.0)
+
+
+def _al_loop_on_springs(growth: float, k_s: float = 2e4, force: float = 1.0, tol: float = 1e-8):
+    """The AL loop of a one-facet slave on a rigid plane whose four nodes sit on springs k_s
+    (N/m) under a force (N) each: in equilibrium the contact force lam + eps d balances
+    force - k_s d, so d = (force - lam) / (eps + k_s) (closed form, no solver). Returns the term
+    and the penetrations after each update."""
+    mesh = box_mesh(1, 1, 1, (L, L, L))
+    surf = QuadSurface.from_mesh(mesh, face_set=np.array([[0, 0]]))
+    term = RigidContact(surf, RigidPlane([0, 0, 0], [0, 0, 1]), penalty=1e8, al_tolerance=tol,
+                        al_max_iter=20)
+    term.al_penalty_growth = growth
+    ps = term.passes[0]
+    x = mesh.nodes.copy()
+    bottom = np.isin(np.arange(mesh.n_nodes), ps.slave)
+    term.begin_step(x, 0.0)
+    depths = []
+    while True:
+        d = (force - ps.lam) / (ps.eps + k_s)
+        x[bottom, 2] = -d
+        depths.append(float(d.max()))
+        if not term.augment(x, 0.0):
+            break
+    return term, np.array(depths), x
+
+
+def test_augmented_lagrangian_penalty_grows_where_the_updates_are_slow():
+    """Where an AL update leaves more than half of the penetration (a penalty soft against the
+    structure), the penalty of the nodes still too deep doubles, up to 16 x its base, and is
+    kept for the next step: the loop then reaches the tolerance that it misses with a fixed
+    penalty within its 20 updates."""
+    fixed, d_fixed, _ = _al_loop_on_springs(growth=1.0)
+    # eps = 2500 N/m per node against k_s = 2e4 N/m: each update keeps 89 % of the penetration
+    assert fixed._n_aug == 20 and d_fixed[-1] > 1e-8
+    term, d, x = _al_loop_on_springs(growth=2.0)
+    ps = term.passes[0]
+    assert d[-1] <= 1e-8 and len(d) - 1 < 20
+    ratio = ps.eps / ps.eps_base
+    assert np.all(ratio > 1.0) and np.all(ratio <= 16.0 + 1e-12)
+    assert np.allclose(np.log2(ratio), np.round(np.log2(ratio)))  # doublings only
+    term.commit(x, 0.0)
+    assert term.step_summary()["max_penalty_growth"] == pytest.approx(ratio.max())
+    # kept for the next step (and by a cut-back retry), and through a checkpoint
+    term.begin_step(x, 0.0)
+    np.testing.assert_array_equal(ps.eps, ps.eps_base * ratio)
+    state = term.get_state()
+    fresh = RigidContact(term.slave_surface, term.surface, penalty=1e8, al_tolerance=1e-8)
+    fresh.set_state(state)
+    np.testing.assert_array_equal(fresh.passes[0].eps, ps.eps)
+    np.testing.assert_array_equal(fresh.passes[0].lam, ps.lam)
+    older = RigidContact(term.slave_surface, term.surface, penalty=1e8, al_tolerance=1e-8)
+    older.set_state(state[:1])  # a checkpoint written before the penalties were saved
+    np.testing.assert_array_equal(older.passes[0].eps, older.passes[0].eps_base)
+    np.testing.assert_array_equal(older.passes[0].lam, ps.lam)

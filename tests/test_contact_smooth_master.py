@@ -24,6 +24,7 @@ from test_contact_common import fd_check, perturb, two_blocks
 L = 0.01  # m
 K, MU = 1.0e6, 1.0e4  # Pa
 QUIET = SolverSettings(progress=False)
+NO_AL = np.zeros(0)  # no multipliers / penalties: the kernel's derivatives for every slave
 
 
 def _box_and_point(n=4):
@@ -47,8 +48,9 @@ def _gap(master, x, slave_id, h, slave_normal):
     ptr = np.array([0, cand.size], dtype=np.int64)
     sn = np.asarray(slave_normal, dtype=np.float64).reshape(1, 3)
     sn = sn / np.linalg.norm(sn)
-    g, grad, _, valid, pn = pk.blend_deformable_pairs(
-        x, np.array([slave_id], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc, h, 2 * h)
+    g, valid, _, grad, _, pn = pk.blend_deformable_pairs(
+        x, np.array([slave_id], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc, h, 2 * h,
+        NO_AL, NO_AL)
     return g[0], grad[0, :3], bool(valid[0])
 
 
@@ -77,6 +79,52 @@ def test_fd_exact_derivatives_equal_opposite_forces(two_pass):
     assert 1e-8 * L * np.abs(f).sum() < mom <= 5e-3 * L * np.abs(f).sum()
 
 
+def test_active_only_derivatives_give_the_full_assembly():
+    """The assembly computes derivatives only for the active pairs (lam - eps g > 0): same
+    energy, residual and tangent as with the derivatives of every slave in reach, and the
+    selection leaves out slaves that are in reach but not pressed."""
+    mesh, ea, eb = two_blocks()
+    x = perturb(mesh.nodes, 0.004 * L, seed=3)
+    a = QuadSurface.from_mesh(mesh, elements=ea, name="A")
+    b = QuadSurface.from_mesh(mesh, elements=eb, name="B")
+    term = DeformableContact(a, b, two_pass=True, bulk_modulus=K, shear_modulus=MU,
+                             smooth_master=True)
+    term.begin_step(x, 0.0)
+    # a multiplier on some open pairs too: active by lam, not by penetration
+    ps = term.passes[0]
+    g_all, valid_all = term._gaps(x, 0.0)[0]
+    open_pairs = np.nonzero(valid_all & (g_all > 0))[0]
+    ps.lam = np.zeros(ps.slave.size)
+    ps.lam[open_pairs[:2]] = 2.0 * ps.eps[open_pairs[:2]] * g_all[open_pairs[:2]]
+    n_sel = n_valid = 0
+    for ps, full, act in zip(term.passes, term._smooth_pairs(x, 0.0, "all"),
+                             term._smooth_pairs(x, 0.0, "active")):
+        g, grad, hess, valid, pn, sel = full
+        e0, r0, ri, ci, vi, p0 = pk.assemble_pairs(g, grad, hess, valid, pn, ps.eps, ps.lam,
+                                                   mesh.n_nodes, np.zeros(0, dtype=np.int64))
+        ga, grada, hessa, valida, pna, sela = act
+        np.testing.assert_array_equal(ga, g)
+        np.testing.assert_array_equal(valida, valid)
+        # and the padding columns left out of the triplets, as evaluate() does
+        width = 1 + np.count_nonzero(pna[:, 1:] != pna[:, :1], axis=1)
+        e1, r1, ri1, ci1, vi1, p1 = pk.assemble_pairs(ga[sela], grada, hessa, valida[sela], pna,
+                                                      ps.eps[sela], ps.lam[sela], mesh.n_nodes,
+                                                      width)
+        n = 3 * mesh.n_nodes
+        k0 = np.zeros((n, n))
+        np.add.at(k0, (ri, ci), vi)
+        k1 = np.zeros((n, n))
+        np.add.at(k1, (ri1, ci1), vi1)
+        assert e1 == pytest.approx(e0, rel=1e-14)
+        np.testing.assert_allclose(r1, r0, rtol=0, atol=1e-14 * np.abs(r0).max())
+        np.testing.assert_allclose(k1, k0, rtol=0, atol=1e-14 * np.abs(k0).max())
+        assert np.all(p0[sela] > 0) and np.count_nonzero(p0) == sela.size
+        assert vi1.size < vi.size  # the padding columns are not assembled
+        n_sel += sela.size
+        n_valid += int(valid.sum())
+    assert 0 < n_sel < n_valid
+
+
 def test_kernel_fd_where_the_gap_fades_out_past_the_border():
     """Kernel-level finite differences of g, its gradient and Hessian over every pair node, for
     a slave past the border of an open master (the box's top face only), where the weights sum
@@ -99,8 +147,10 @@ def test_kernel_fd_where_the_gap_fades_out_past_the_border():
         x[s] = pos
 
         def kern(xx):
-            return pk.blend_deformable_pairs(xx, np.array([s], dtype=np.int64), sn, ptr, cand,
-                                             master.nodes, vn, vc, h, r)
+            g, valid, _, grad, hess, pn = pk.blend_deformable_pairs(
+                xx, np.array([s], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc, h, r,
+                NO_AL, NO_AL)
+            return g, grad, hess, valid, pn
 
         g, grad, hess, valid, pn = kern(x)
         assert valid[0]

@@ -470,7 +470,7 @@ def facing_weight(ns, nv):
 
 @nb.njit(cache=True, parallel=True)
 def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, vnormals, vcurv,
-                           h, r, b_fade=0.5):
+                           h, r, lam, eps, b_fade=0.5):
     """Gaps of slave nodes against a deformable master smoothed by the vertex blend of
     :func:`blend_gap`, with the master vertices moving and their normals n_i and curvature
     tensors C_i held fixed (``vnormals``, ``vcurv``: computed from the master's shape at the
@@ -488,22 +488,35 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
 
     slave (n,) global ids; cand_ptr/cand_idx (CSR) rows of ``vert_nodes`` (V,) (global ids of
     the master vertices) per slave. Where the weights sum to less than ``b_fade`` the gap fades
-    smoothly to r (:func:`_fade_out`). Returns g (n,), grad (n, 3(1 + M)), hess (n, 3(1 + M),
-    3(1 + M)), valid (n,), pair_nodes (n, 1 + M) with M the most contributing vertices of any
-    slave; unused columns repeat the slave node with zero gradient and Hessian.
+    smoothly to r (:func:`_fade_out`).
+
+    lam, eps (n,): the pairs' AL multipliers (N) and penalties (N/m); then derivatives are
+    computed only for the active pairs (lam - eps g > 0: the only ones the energy and tangent
+    of :func:`assemble_pairs` see; most slaves in reach are not pressed). Empty arrays: for
+    every slave with a gap.
+
+    Returns g (n,), valid (n,) of every slave, and for the selected slaves ``sel`` (S,):
+    grad (S, 3(1 + M)), hess (S, 3(1 + M), 3(1 + M)), pair_nodes (S, 1 + M), M the most
+    contributing vertices of any selected slave; unused columns repeat the slave node with zero
+    gradient and Hessian. Without lam, eps: sel = all n slaves (rows without a gap are zero).
     """
     n = slave.size
     ih2 = 1.0 / (h * h)
     ir2 = 1.0 / (r * r)
     # pass 1: the contributing candidates (w > 0) per slave, to size the pair arrays; their
     # facing factors are kept for pass 2 (0: the candidate does not contribute)
+    # and the gap itself (the same sums in the same order as pass 2), to select the active pairs
     count = np.zeros(n, dtype=np.int64)
     facing = np.zeros(cand_idx.size)
+    g = np.zeros(n)
+    valid = np.zeros(n, dtype=np.bool_)
     for i in nb.prange(n):
         xs = x[slave[i]]
         u = np.empty(3)
         wk = np.empty((4, 3))
         wm = np.empty((3, 3))
+        asum = 0.0
+        bsum = 0.0
         for c in range(cand_ptr[i], cand_ptr[i + 1]):
             vi = cand_idx[c]
             if vert_nodes[vi] == slave[i]:
@@ -513,25 +526,39 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
                 continue
             for k in range(3):
                 u[k] = xs[k] - x[vert_nodes[vi], k]
-            w, _ = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, wk[0], wk[1], wm,
+            w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, wk[0], wk[1], wm,
                                  wk[2], wk[3])
             if w > 0.0:
                 count[i] += 1
                 facing[c] = cf
+                w *= cf
+                bsum += w
+                asum += w * s
+        if bsum > 1e-12:
+            valid[i] = True
+            g[i] = asum / bsum
+            if bsum < b_fade:
+                z = bsum / b_fade
+                chi = z * z * z * (10.0 - 15.0 * z + 6.0 * z * z)
+                g[i] = chi * g[i] + (1.0 - chi) * r
+    if lam.size == 0:
+        sel = np.arange(n)
+    else:
+        sel = np.nonzero(valid & (lam - eps * g > 0.0))[0]
     mmax = 0
-    for i in range(n):
+    for i in sel:
         mmax = max(mmax, count[i])
     kn = 1 + mmax
-    g = np.zeros(n)
-    grad = np.zeros((n, 3 * kn))
-    hess = np.zeros((n, 3 * kn, 3 * kn))
-    valid = np.zeros(n, dtype=np.bool_)
-    pnodes = np.empty((n, kn), dtype=np.int64)
-    for i in nb.prange(n):
+    ns = sel.size
+    grad = np.zeros((ns, 3 * kn))
+    hess = np.zeros((ns, 3 * kn, 3 * kn))
+    pnodes = np.empty((ns, kn), dtype=np.int64)
+    for si in nb.prange(ns):
+        i = sel[si]
         s_node = slave[i]
-        pnodes[i, :] = s_node
+        pnodes[si, :] = s_node
         m = count[i]
-        if m == 0:
+        if m == 0 or not valid[i]:
             continue
         xs = x[s_node]
         u = np.empty(3)
@@ -558,7 +585,7 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
             w *= cf
             dw *= cf
             d2w *= cf
-            pnodes[i, 1 + j] = vert_nodes[vi]
+            pnodes[si, 1 + j] = vert_nodes[vi]
             s_all[j] = s
             w_all[j] = w
             for k in range(3):
@@ -574,17 +601,13 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
         for a in range(m):
             bsum += w_all[a]
             asum += w_all[a] * s_all[a]
-        if bsum <= 1e-12:
-            continue
-        valid[i] = True
         gg = asum / bsum
-        g[i] = gg
         q = np.empty((m, 3))
         for a in range(m):
             for k in range(3):
                 q[a, k] = (da[a, k] - gg * db[a, k]) / bsum
-                grad[i, k] += q[a, k]
-                grad[i, 3 + 3 * a + k] = -q[a, k]
+                grad[si, k] += q[a, k]
+                grad[si, 3 + 3 * a + k] = -q[a, k]
         # H_ab blocks; the slave block is the sum of all, the slave-vertex blocks the row sums
         for a in range(m):
             for b in range(m):
@@ -594,22 +617,23 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
                         if a == b:
                             hv += d2a[a, k, l] - gg * d2b[a, k, l]
                         hv /= bsum
-                        hess[i, 3 + 3 * a + k, 3 + 3 * b + l] = hv
-                        hess[i, k, 3 + 3 * b + l] -= hv
-                        hess[i, 3 + 3 * a + k, l] -= hv
-                        hess[i, k, l] += hv
+                        hess[si, 3 + 3 * a + k, 3 + 3 * b + l] = hv
+                        hess[si, k, 3 + 3 * b + l] -= hv
+                        hess[si, 3 + 3 * a + k, l] -= hv
+                        hess[si, k, l] += hv
         if bsum < b_fade:
-            _fade_out(i, m, gg, bsum, b_fade, r, db, d2b, g, grad, hess)
-    return g, grad, hess, valid, pnodes
+            _fade_out(si, m, gg, bsum, b_fade, r, db, d2b, grad, hess)
+    return g, valid, sel, grad, hess, pnodes
 
 
 @nb.njit(cache=True)
-def _fade_out(i, m, gg, bsum, b_fade, r, db, d2b, g, grad, hess):
+def _fade_out(i, m, gg, bsum, b_fade, r, db, d2b, grad, hess):
     """Where the total weight B = sum w_i of a slave falls below ``b_fade`` (the slave leaves
     the master's reach: past its border, or its surface turns away), blend the gap towards the
     normal reach r: g~ = chi g + (1 - chi) r with chi(B / b_fade) the C2 quintic smoothstep.
     Without it g stays finite while B -> 0 and the pair's energy jumps to 0 when the last weight
-    vanishes. Modifies g[i], grad[i], hess[i] in place (exact first and second derivatives)."""
+    vanishes. Modifies grad[i], hess[i] in place (exact first and second derivatives; the
+    faded gap itself is computed with the same formula in the caller's first pass)."""
     z = bsum / b_fade
     chi = z * z * z * (10.0 - 15.0 * z + 6.0 * z * z)
     d1 = 30.0 * z * z * (1.0 - z) * (1.0 - z) / b_fade
@@ -636,39 +660,42 @@ def _fade_out(i, m, gg, bsum, b_fade, r, db, d2b, g, grad, hess):
                 hess[i, 3 + 3 * a + c, 3 + 3 * a + e] += v
     for p in range(k):
         grad[i, p] = chi * grad[i, p] + dg * d1 * dbv[p]
-    g[i] = chi * gg + (1.0 - chi) * r
 
 
 # --------------------------------------------------------------------------------------------
 # energy, residual and tangent of a set of pairs
 # --------------------------------------------------------------------------------------------
 @nb.njit(cache=True)
-def assemble_pairs(g, grad, hess, valid, pair_nodes, eps, lam, n_nodes):
+def assemble_pairs(g, grad, hess, valid, pair_nodes, eps, lam, n_nodes, width):
     """Energy, residual (3N,) and COO tangent triplets of the penalty/AL pair energies
-    E = <lam - eps g>^2 / (2 eps). Also returns the contact force p (n,) (N) of every pair."""
+    E = <lam - eps g>^2 / (2 eps). Also returns the contact force p (n,) (N) of every pair.
+    width (n,): how many leading columns of each pair's ``pair_nodes`` are in use (the rest is
+    padding with zero derivatives, left out of the triplets); empty: all of them."""
     n = g.size
     kn = pair_nodes.shape[1]
-    k = 3 * kn
     p = np.zeros(n)
-    nact = 0
+    ntrip = 0
     for i in range(n):
         if valid[i]:
             v = lam[i] - eps[i] * g[i]
             if v > 0.0:
                 p[i] = v
-                nact += 1
+                wi = kn if width.size == 0 else width[i]
+                ntrip += 9 * wi * wi
     res = np.zeros(3 * n_nodes)
-    rows = np.empty(nact * k * k, dtype=np.int64)
-    cols = np.empty(nact * k * k, dtype=np.int64)
-    vals = np.empty(nact * k * k)
-    dofs = np.empty(k, dtype=np.int64)
+    rows = np.empty(ntrip, dtype=np.int64)
+    cols = np.empty(ntrip, dtype=np.int64)
+    vals = np.empty(ntrip)
+    dofs = np.empty(3 * kn, dtype=np.int64)
     energy = 0.0
     c = 0
     for i in range(n):
         if p[i] <= 0.0:
             continue
         energy += p[i] * p[i] / (2.0 * eps[i])
-        for a in range(kn):
+        wi = kn if width.size == 0 else width[i]
+        k = 3 * wi
+        for a in range(wi):
             for d in range(3):
                 dofs[3 * a + d] = 3 * pair_nodes[i, a] + d
         for r in range(k):

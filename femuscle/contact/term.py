@@ -34,6 +34,12 @@ class _Pass:
     area: np.ndarray  # (n,) m^2 tributary reference area
     lam: np.ndarray  # (n,) N current AL multipliers
     lam_committed: np.ndarray  # (n,) N multipliers of the last accepted step
+    eps_base: np.ndarray | None = None  # (n,) N/m the penalties as built (eps grows from them)
+    eps_committed: np.ndarray | None = None  # (n,) N/m penalties of the last accepted step
+
+    def __post_init__(self) -> None:
+        self.eps_base = self.eps.copy()
+        self.eps_committed = self.eps.copy()
 
 
 def _moduli_per_facet(value, surface: QuadSurface, label: str) -> np.ndarray:
@@ -92,11 +98,20 @@ def _make_pass(surface: QuadSurface, nodes: np.ndarray | None, penalty: float | 
     return _Pass(slave=slave, eps=eps, area=area, lam=z.copy(), lam_committed=z.copy())
 
 
+_NO_WIDTH = np.zeros(0, dtype=np.int64)  # assemble_pairs: every column of pair_nodes in use
+
+
 class _ContactTerm(abc.ABC):
     """Shared ForceTerm machinery: assembly, AL updates, outputs."""
 
     #: AL updates per step after which the penetration may not have fallen (see augment)
     al_max_rises: int = 5
+    #: an AL update that leaves more than this share of the previous update's penetration
+    #: multiplies the penalty of the nodes still beyond the tolerance by ``al_penalty_growth``,
+    #: up to ``al_penalty_max`` times their base penalty (see augment)
+    al_slow_ratio: float = 0.5
+    al_penalty_growth: float = 2.0
+    al_penalty_max: float = 16.0
 
     def __init__(self, n_nodes: int, passes: list[_Pass], al_tolerance: float | None,
                  al_max_iter: int, name: str) -> None:
@@ -121,6 +136,15 @@ class _ContactTerm(abc.ABC):
     def _prepare(self, x: np.ndarray, time: float) -> None:
         """Hook for search updates at the start of a step."""
 
+    def _gaps(self, x: np.ndarray, time: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per pass: (g, valid) only (the AL update and the outputs need no derivatives)."""
+        return [(p[0], p[3]) for p in self._pairs(x, time)]
+
+    def _active_pairs(self, x: np.ndarray, time: float) -> list[tuple]:
+        """Per pass: (g, grad, hess, valid, pair_nodes, sel) for the assembly; sel (S,) are the
+        rows of the pass's slaves that grad, hess, pair_nodes hold (None: all of them)."""
+        return [p + (None,) for p in self._pairs(x, time)]
+
     def _check_x(self, x: np.ndarray) -> np.ndarray:
         x = np.ascontiguousarray(x, dtype=np.float64)
         if x.shape != (self.n_nodes, 3):
@@ -136,9 +160,14 @@ class _ContactTerm(abc.ABC):
         energy = 0.0
         res = np.zeros(3 * self.n_nodes)
         rows, cols, vals = [], [], []
-        for ps, (g, grad, hess, valid, pn) in zip(self.passes, self._pairs(x, time)):
-            e, r, ri, ci, vi, _ = pk.assemble_pairs(g, grad, hess, valid, pn, ps.eps, ps.lam,
-                                                    self.n_nodes)
+        for ps, (g, grad, hess, valid, pn, sel) in zip(self.passes, self._active_pairs(x, time)):
+            eps, lam, width = ps.eps, ps.lam, _NO_WIDTH
+            if sel is not None:
+                g, valid, eps, lam = g[sel], valid[sel], eps[sel], lam[sel]
+                # columns that repeat the slave node are padding (a pair's own vertices never do)
+                width = 1 + np.count_nonzero(pn[:, 1:] != pn[:, :1], axis=1)
+            e, r, ri, ci, vi, _ = pk.assemble_pairs(g, grad, hess, valid, pn, eps, lam,
+                                                    self.n_nodes, width)
             energy += e
             res += r
             rows.append(ri)
@@ -157,6 +186,7 @@ class _ContactTerm(abc.ABC):
         refresh the search."""
         for ps in self.passes:
             ps.lam = ps.lam_committed.copy()
+            ps.eps = ps.eps_committed.copy()
         self._n_aug = 0
         self._restart_al_history()
         self._prepare(self._check_x(x), time)
@@ -173,13 +203,18 @@ class _ContactTerm(abc.ABC):
         Updates stop for the step when, for the ``al_max_rises``-th (5th) time in it, the
         penetration has not decreased since the previous update (the multipliers then push a node that slides into
         deeper overlap rather than out of it: seen where the RF presses on the VI's edge); the
-        step summary says so (``al_stalled``) and its max_penetration is what remains."""
+        step summary says so (``al_stalled``) and its max_penetration is what remains.
+        An update after which more than ``al_slow_ratio`` (1/2) of the previous update's
+        penetration is left also doubles the penalty of the nodes still deeper than the
+        tolerance (``al_penalty_growth``), up to ``al_penalty_max`` (16) times their base
+        penalty; grown penalties are committed with the step (``max_penalty_growth`` in the step
+        summary) and saved in checkpoints."""
         if self.al_tolerance is None:
             return False
         x = self._check_x(x)
-        pairs = self._pairs(x, time)
+        pairs = self._gaps(x, time)
         pen = 0.0
-        for g, _, _, valid, _ in pairs:
+        for g, valid in pairs:
             if valid.any():
                 pen = max(pen, float(np.max(-g[valid])))
         if pen <= self.al_tolerance or self._n_aug >= self.al_max_iter or self._al_stalled:
@@ -191,32 +226,52 @@ class _ContactTerm(abc.ABC):
             if self._n_rises >= self.al_max_rises:
                 self._al_stalled = True
                 return False
+        slow = pen > self.al_slow_ratio * self._pen_last_update
         self._pen_last_update = pen
-        for ps, (g, _, _, valid, _) in zip(self.passes, pairs):
+        for ps, (g, valid) in zip(self.passes, pairs):
             ps.lam = np.where(valid, np.maximum(ps.lam - ps.eps * g, 0.0), 0.0)
+            if slow:
+                # the method of multipliers with a growing penalty (Bertsekas 1982, ch. 2): where
+                # the multipliers alone do not pull a penetration in (a node that slides between
+                # updates carries its multiplier to where it is not needed), a stiffer penalty
+                # does, and it acts at once; only the nodes still too deep, and held (committed)
+                # for the next steps
+                deep = valid & (-g > self.al_tolerance)
+                ps.eps = np.where(deep, np.minimum(ps.eps * self.al_penalty_growth,
+                                                   self.al_penalty_max * ps.eps_base), ps.eps)
         self._n_aug += 1
         #: why the last update was made (the solver's log shows it)
         self.last_update = f"{self.name}: AL update {self._n_aug}, penetration {pen:.3e} m"
         return True
 
     def get_state(self) -> list[np.ndarray]:
-        """The accepted AL multipliers (N) of every pass, for checkpoints."""
-        return [ps.lam_committed.copy() for ps in self.passes]
+        """The accepted AL multipliers (N) and then the penalties (N/m) of every pass, for
+        checkpoints."""
+        return ([ps.lam_committed.copy() for ps in self.passes]
+                + [ps.eps_committed.copy() for ps in self.passes])
 
     def set_state(self, state: list[np.ndarray]) -> None:
-        """Restore multipliers saved by :meth:`get_state` (resume from a checkpoint)."""
-        if len(state) != len(self.passes) or any(s.shape != ps.lam.shape for s, ps in zip(state, self.passes)):
+        """Restore multipliers and penalties saved by :meth:`get_state` (resume from a
+        checkpoint; one with multipliers only, written before the penalties were saved, leaves
+        the penalties as they are: the base ones in a fresh run)."""
+        n = len(self.passes)
+        shapes = [ps.lam.shape for ps in self.passes] * (len(state) // max(n, 1))
+        if len(state) not in (n, 2 * n) or any(s.shape != sh for s, sh in zip(state, shapes)):
             from femuscle.errors import ContactError
 
             raise ContactError("checkpointed contact multipliers do not match this contact definition")
-        for ps, s in zip(self.passes, state):
-            ps.lam_committed = np.asarray(s, dtype=np.float64).copy()
+        for k, ps in enumerate(self.passes):
+            ps.lam_committed = np.asarray(state[k], dtype=np.float64).copy()
             ps.lam = ps.lam_committed.copy()
+            if len(state) == 2 * n:
+                ps.eps_committed = np.asarray(state[n + k], dtype=np.float64).copy()
+                ps.eps = ps.eps_committed.copy()
 
     def commit(self, x: np.ndarray, time: float) -> None:
         """Accept the multipliers and record the step summary."""
         for ps in self.passes:
             ps.lam_committed = ps.lam.copy()
+            ps.eps_committed = ps.eps.copy()
         self._summary = self._compute_summary(self._check_x(x), time)
 
     def _state(self, x: np.ndarray, time: float):
@@ -226,7 +281,7 @@ class _ContactTerm(abc.ABC):
         pres = np.zeros(self.n_nodes)
         pen = 0.0
         nact = 0
-        for ps, (g, grad, hess, valid, pn) in zip(self.passes, self._pairs(x, time)):
+        for ps, (g, valid) in zip(self.passes, self._gaps(x, time)):
             p = np.where(valid, np.maximum(ps.lam - ps.eps * g, 0.0), 0.0)
             gv = np.where(valid, g, np.nan)
             gap[ps.slave] = np.fmin(gap[ps.slave], gv)
@@ -261,6 +316,9 @@ class _ContactTerm(abc.ABC):
             "active_pairs": float(nact),
             "augmentations": float(self._n_aug),
             "al_stalled": float(self._al_stalled),
+            # largest penalty over its base value (AL penalty growth, see augment)
+            "max_penalty_growth": max((float(np.max(ps.eps / ps.eps_base)) for ps in self.passes
+                                   if ps.eps.size), default=1.0),
             "force_x": float(f[0]),
             "force_y": float(f[1]),
             "force_z": float(f[2]),
@@ -466,21 +524,48 @@ class DeformableContact(_ContactTerm):
         return out
 
     def _pairs(self, x: np.ndarray, time: float):
+        if self.smooth_master:
+            return [p[:5] for p in self._smooth_pairs(x, time, "all")]
         self._time = time
-        if self.smooth_master and self._frames is None:
+        out = []
+        for (s, m), ps, se in zip(self.sides, self.passes, self._searches):
+            se.update(x)
+            g, grad, hess, valid, pn, _, _ = pk.quad_pairs(
+                x, ps.slave, se.ptr, se.idx, m.faces, self.search_radius, self.facet_tolerance)
+            out.append((g, grad, hess, valid, pn))
+        return out
+
+    def _gaps(self, x: np.ndarray, time: float):
+        if self.smooth_master:
+            return [(p[0], p[3]) for p in self._smooth_pairs(x, time, "none")]
+        return super()._gaps(x, time)
+
+    def _active_pairs(self, x: np.ndarray, time: float):
+        if self.smooth_master:
+            return self._smooth_pairs(x, time, "active")
+        return super()._active_pairs(x, time)
+
+    def _smooth_pairs(self, x: np.ndarray, time: float, derivs: str) -> list[tuple]:
+        """The smoothed master's pairs per pass as (g, grad, hess, valid, pair_nodes, sel), with
+        derivatives for ``derivs`` = "all" slaves, the "active" ones only (what the assembly
+        needs; most slaves in reach are not pressed) or "none"."""
+        self._time = time
+        if self._frames is None:
             self._frames = self._master_frames(x)
         out = []
         for k, ((s, m), ps, se) in enumerate(zip(self.sides, self.passes, self._searches)):
             se.update(x)
-            if self.smooth_master:
-                vn, vc, sn = self._frames[k]
-                g, grad, hess, valid, pn = pk.blend_deformable_pairs(
-                    x, ps.slave, sn, se.ptr, se.idx, m.nodes, vn, vc, self.smoothing_radius,
-                    self.search_radius)
-            else:
-                g, grad, hess, valid, pn, _, _ = pk.quad_pairs(
-                    x, ps.slave, se.ptr, se.idx, m.faces, self.search_radius, self.facet_tolerance)
-            out.append((g, grad, hess, valid, pn))
+            vn, vc, sn = self._frames[k]
+            if derivs == "all":
+                lam = eps = np.zeros(0)
+            elif derivs == "active":
+                lam, eps = ps.lam, ps.eps
+            else:  # lam - eps g > 0 for no pair
+                lam = eps = np.zeros(ps.slave.size)
+            g, valid, sel, grad, hess, pn = pk.blend_deformable_pairs(
+                x, ps.slave, sn, se.ptr, se.idx, m.nodes, vn, vc, self.smoothing_radius,
+                self.search_radius, lam, eps)
+            out.append((g, grad, hess, valid, pn, sel))
         return out
 
     def _prepare(self, x: np.ndarray, time: float) -> None:
