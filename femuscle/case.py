@@ -387,7 +387,7 @@ def build_problem(case: "Case | KneeCase"):
 #     value = 0.2
 #     ramp_increments = 4          # step 0: activation 0 -> value with the geometry held
 #     matrix_continuation = 1.0    # > 1: muscle G1, G2 start that many times stiffer in step 0
-#     ramp_stabilisation = 0.0     # > 0: viscous stabilisation (zeta) of step 0 only
+#     ramp_stabilisation = 0.0     # zeta of step 0 (absent: [solver] stabilisation; 0: none)
 #
 #     [muscles.rectus_femoris]
 #     builtin = "rectus_femoris"   # or surface = "my_rf.stl" with origin_m, insertion_m, elements
@@ -508,9 +508,10 @@ class KneeCase:
     #: F times larger while the activation ramps (first half of step 0) and relax geometrically to
     #: their values over its second half, activation held (see femuscle.knee.assemble)
     matrix_continuation: float = 1.0
-    #: [activation] ramp_stabilisation: viscous stabilisation zeta of step 0 only (0 = off; the
-    #: solver's own ``stabilisation`` applies to the other steps); its end state is relaxed
-    ramp_stabilisation: float = 0.0
+    #: [activation] ramp_stabilisation: viscous stabilisation zeta of step 0 (None, the key
+    #: absent: the solver's own ``stabilisation``, as every step; 0: no damping in step 0 even
+    #: where the flexion is damped); its end state is relaxed
+    ramp_stabilisation: float | None = None
 
     def muscle(self, name: str) -> KneeMuscleSpec:
         return next(m for m in self.muscles if m.name == name)
@@ -667,8 +668,8 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
         raise ar.fail("value", f"activation must be in [0, 1], got {activation}")
     ramp_n = _positive_int(ar, "ramp_increments", 4)
     cont = ar.get("matrix_continuation", float, 1.0)
-    ramp_stab = ar.get("ramp_stabilisation", float, 0.0)
-    if not (ramp_stab >= 0.0 and ramp_stab != float("inf")):
+    ramp_stab = ar.get("ramp_stabilisation", float, None)
+    if ramp_stab is not None and not (ramp_stab >= 0.0 and ramp_stab != float("inf")):
         raise ar.fail("ramp_stabilisation", f"expected a number >= 0 (0 = off), got {ramp_stab}")
     if not (cont >= 1.0 and cont != float("inf")):
         raise ar.fail("matrix_continuation", f"expected a factor >= 1 (1 = off), got {cont}")

@@ -200,3 +200,19 @@ def test_contact_exclude_regions_thins_the_slave_only(tmp_path):
     p.write_text(text)
     with pytest.raises(CaseError, match=r"exclude_regions.*no element set 'tendom'.*did you mean 'tendon'"):
         assemble_knee(load_case(p))
+
+
+def test_ramp_stabilisation_absent_zero_or_set(tmp_path):
+    """Step 0's damping: absent -> the [solver] stabilisation (None on the step), 0 -> none even
+    where the flexion is damped, > 0 -> that zeta."""
+    from femuscle.knee.assemble import assemble_knee
+
+    base = (CASES / "rectus_femoris_coarse.toml").read_text()
+    damped = base.replace("max_iter = 40", "max_iter = 40\nstabilisation = 0.1", 1)
+    for extra, expect in (("", None), ("\nramp_stabilisation = 0.0", 0.0),
+                          ("\nramp_stabilisation = 0.02", 0.02)):
+        p = tmp_path / "c.toml"
+        p.write_text(damped.replace("value = 0.2", "value = 0.2" + extra, 1))
+        kp = assemble_knee(load_case(p))
+        assert kp.steps[0].stabilisation == expect
+        assert kp.steps[1].stabilisation is None  # the flexion: the solver's zeta = 0.1

@@ -503,9 +503,9 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
     n = slave.size
     ih2 = 1.0 / (h * h)
     ir2 = 1.0 / (r * r)
-    # pass 1: the contributing candidates (w > 0) per slave, to size the pair arrays; their
-    # facing factors are kept for pass 2 (0: the candidate does not contribute)
-    # and the gap itself (the same sums in the same order as pass 2), to select the active pairs
+    # pass 1: the contributing candidates (w > 0) per slave, to size the pair arrays (their
+    # facing factors are kept for pass 2; 0: the candidate does not contribute), and each
+    # slave's gap (the same sums in the same order as pass 2), to select the active pairs
     count = np.zeros(n, dtype=np.int64)
     facing = np.zeros(cand_idx.size)
     g = np.zeros(n)
@@ -538,8 +538,7 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
             valid[i] = True
             g[i] = asum / bsum
             if bsum < b_fade:
-                z = bsum / b_fade
-                chi = z * z * z * (10.0 - 15.0 * z + 6.0 * z * z)
+                chi = _smoothstep5(bsum / b_fade)[0]
                 g[i] = chi * g[i] + (1.0 - chi) * r
     if lam.size == 0:
         sel = np.arange(n)
@@ -627,6 +626,14 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
 
 
 @nb.njit(cache=True)
+def _smoothstep5(z):
+    """The C2 quintic smoothstep chi(z) = z^3 (10 - 15 z + 6 z^2) on [0, 1] and its first two
+    derivatives."""
+    return (z * z * z * (10.0 - 15.0 * z + 6.0 * z * z), 30.0 * z * z * (1.0 - z) * (1.0 - z),
+            60.0 * z * (1.0 - z) * (1.0 - 2.0 * z))
+
+
+@nb.njit(cache=True)
 def _fade_out(i, m, gg, bsum, b_fade, r, db, d2b, grad, hess):
     """Where the total weight B = sum w_i of a slave falls below ``b_fade`` (the slave leaves
     the master's reach: past its border, or its surface turns away), blend the gap towards the
@@ -634,10 +641,9 @@ def _fade_out(i, m, gg, bsum, b_fade, r, db, d2b, grad, hess):
     Without it g stays finite while B -> 0 and the pair's energy jumps to 0 when the last weight
     vanishes. Modifies grad[i], hess[i] in place (exact first and second derivatives; the
     faded gap itself is computed with the same formula in the caller's first pass)."""
-    z = bsum / b_fade
-    chi = z * z * z * (10.0 - 15.0 * z + 6.0 * z * z)
-    d1 = 30.0 * z * z * (1.0 - z) * (1.0 - z) / b_fade
-    d2 = 60.0 * z * (1.0 - z) * (1.0 - 2.0 * z) / (b_fade * b_fade)
+    chi, d1, d2 = _smoothstep5(bsum / b_fade)
+    d1 /= b_fade
+    d2 /= b_fade * b_fade
     k = 3 * (1 + m)
     dbv = np.zeros(k)
     for a in range(m):

@@ -348,7 +348,7 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
     k = case.knee
     steps = [Step(1.0, dt=1.0 / case.ramp_increments, dt_min=1e-3 / case.ramp_increments,
                   dt_max=1.0 / case.ramp_increments, name="activation",
-                  stabilisation=case.ramp_stabilisation if case.ramp_stabilisation > 0 else None),
+                  stabilisation=case.ramp_stabilisation),
              Step(1.0 + k.end_deg - k.start_deg, dt=k.step_deg, dt_min=k.min_step_deg, dt_max=k.max_step_deg, name="flexion")]
     return KneeProblem(case, model, problem, steps, mesh, blocks, bodies, labels, terms,
                        np.concatenate(region_id), excluded)
