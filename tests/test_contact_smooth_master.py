@@ -54,15 +54,22 @@ def _gap(master, x, slave_id, h, slave_normal):
     return g[0], grad[0, :3], bool(valid[0])
 
 
-@pytest.mark.parametrize("two_pass", [False, True])
-def test_fd_exact_derivatives_equal_opposite_forces(two_pass):
+def _pressed_blocks(two_pass: bool):
+    """Two overlapping blocks (perturbed) with a smoothed-master pair between them, its normals
+    taken at x by begin_step and held: returns mesh, x, slave and master surfaces, term."""
     mesh, ea, eb = two_blocks()
     x = perturb(mesh.nodes, 0.004 * L, seed=3)
     a = QuadSurface.from_mesh(mesh, elements=ea, name="A")
     b = QuadSurface.from_mesh(mesh, elements=eb, name="B")
     term = DeformableContact(a, b, two_pass=two_pass, bulk_modulus=K, shear_modulus=MU,
                              smooth_master=True)
-    term.begin_step(x, 0.0)  # the normals are taken here and held through the FD evaluations
+    term.begin_step(x, 0.0)  # the normals are taken here and held through the evaluations
+    return mesh, x, a, b, term
+
+
+@pytest.mark.parametrize("two_pass", [False, True])
+def test_fd_exact_derivatives_equal_opposite_forces(two_pass):
+    mesh, x, a, b, term = _pressed_blocks(two_pass)
     e, _, k = term.evaluate(x, 0.0)
     assert e > 0 and k is not None
     err_r, err_k, r0, k0 = fd_check(term, x, 0.0, h=1e-9)
@@ -83,13 +90,7 @@ def test_active_only_derivatives_give_the_full_assembly():
     """The assembly computes derivatives only for the active pairs (lam - eps g > 0): same
     energy, residual and tangent as with the derivatives of every slave in reach, and the
     selection leaves out slaves that are in reach but not pressed."""
-    mesh, ea, eb = two_blocks()
-    x = perturb(mesh.nodes, 0.004 * L, seed=3)
-    a = QuadSurface.from_mesh(mesh, elements=ea, name="A")
-    b = QuadSurface.from_mesh(mesh, elements=eb, name="B")
-    term = DeformableContact(a, b, two_pass=True, bulk_modulus=K, shear_modulus=MU,
-                             smooth_master=True)
-    term.begin_step(x, 0.0)
+    mesh, x, a, b, term = _pressed_blocks(two_pass=True)
     # a multiplier on some open pairs too: active by lam, not by penetration
     ps = term.passes[0]
     g_all, valid_all = term._gaps(x, 0.0)[0]
