@@ -134,6 +134,26 @@ def test_existing_results_folder_needs_force(tmp_path):
     assert main(["run", str(BLOCK), "--out", str(out), "--quiet", "--force"]) == 0
 
 
+def test_force_on_a_folder_that_cannot_be_emptied(tmp_path, monkeypatch, capsys):
+    """--force on a folder another process is still writing into (rmtree fails with ENOTEMPTY):
+    a one-line error and exit code 2, no traceback."""
+    import errno
+    import shutil
+
+    out = tmp_path / "o"
+    assert main(["run", str(BLOCK), "--out", str(out), "--quiet"]) == 0
+    capsys.readouterr()
+
+    def busy(path, *a, **k):
+        raise OSError(errno.ENOTEMPTY, "Directory not empty", str(path))
+
+    monkeypatch.setattr(shutil, "rmtree", busy)
+    assert main(["run", str(BLOCK), "--out", str(out), "--quiet", "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "could not empty the results folder" in err and "Directory not empty" in err
+    assert "Traceback" not in err
+
+
 def test_sigterm_is_recorded_and_keeps_finished_steps(tmp_path):
     """A run stopped with SIGTERM (batch systems, ``timeout``) ends like Ctrl-C: exit code 130,
     summary.json says how it ended, and every step it finished is kept."""

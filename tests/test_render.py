@@ -56,7 +56,7 @@ def test_render_writes_non_blank_pictures(results, tmp_path):
     files = render_results(results, tmp_path / "pics", frames=4, size=(400, 300))
     names = {f.name for f in files}
     expected = {"regions.png", "fibre_field.png", "tracked_fibres.png", "fibre_stretch.png", "J.png",
-                "frames.png", "frames.gif", "fibre_lengths.png", "reactions.png"}
+                "frames.png", "frames.gif", "sections.png", "fibre_lengths.png", "reactions.png"}
     assert expected <= names
     for f in files:
         assert f.exists() and f.stat().st_size > 0
@@ -134,3 +134,29 @@ def test_colour_range_of_constant_fields():
     assert lo < 1.1 - 1e-4 and hi > 1.1 + 1e-4
     assert _color_range(np.array([0.0, 2.0])) == (0.0, 2.0)
     assert _color_range(np.zeros(3)) == (-1.0, 1.0)
+
+
+def test_sections_of_a_stretched_box_have_its_cross_section():
+    """Plane cuts of a hex grid: a box 10 x 10 x 20 mm (2 x 2 x 4 hex, two materials split at
+    z = 15 mm) stretched by 1.2 along x and sheared (x += 0.2 z) is cut by z = const into 4
+    polygons of total area 1.2 x 100 mm^2, with the material of the cut level; the long axis is z."""
+    from femuscle.render.sections import long_axis, polygon_area, section_polygons
+
+    L = 0.02
+    mesh = box_mesh(2, 2, 4, (0.01, 0.01, L))
+    X = mesh.nodes
+    x = np.column_stack([1.2 * X[:, 0] + 0.2 * X[:, 2], X[:, 1], X[:, 2]])
+    grid = pv.UnstructuredGrid({pv.CellType.HEXAHEDRON: mesh.cells}, x)
+    zc = X[mesh.cells].mean(axis=1)[:, 2]
+    grid.cell_data["material_id"] = (zc > 0.75 * L).astype(np.int64)
+    assert long_axis(x) == 2
+    for level, mat in ((0.0123, 0), (0.0181, 1)):
+        polys = section_polygons(grid, 2, level)
+        assert len(polys) == 4
+        assert {m for _, m in polys} == {mat}
+        assert sum(polygon_area(p) for p, _ in polys) == pytest.approx(1.2e-4, rel=1e-10)
+        # the cut lies where the shear puts it: x in [0.2 z, 0.2 z + 12 mm]
+        allp = np.vstack([p for p, _ in polys])
+        assert allp[:, 0].min() == pytest.approx(0.2 * level, abs=1e-12)
+        assert allp[:, 0].max() == pytest.approx(0.2 * level + 0.012, abs=1e-12)
+    assert section_polygons(grid, 2, 0.03) == []  # a plane beyond the box cuts nothing

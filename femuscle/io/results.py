@@ -227,7 +227,13 @@ def prepare_results_folder(out: str | os.PathLike, input_file: str | os.PathLike
     out_dir = check_results_folder(out, resume, force)
     start = load_checkpoint(out_dir) if resume else None
     if force and not resume and out_dir.exists():
-        shutil.rmtree(out_dir)
+        try:
+            shutil.rmtree(out_dir)
+        except OSError as exc:  # seen: a second run started with --force on a folder the first still writes
+            from femuscle.errors import FemuscleError
+
+            raise FemuscleError(f"{out}: --force could not empty the results folder ({exc.strerror or exc}); "
+                                "is another run writing into it?") from None
     out_dir.mkdir(parents=True, exist_ok=True)
     if not resume:
         shutil.copyfile(input_file, out_dir / copy_name)

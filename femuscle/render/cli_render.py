@@ -2,8 +2,9 @@
 
 Writes into ``DIR/render`` (or ``--out``): regions.png, fibre_field.png, tracked_fibres.png
 (first and last step; knee runs: 0 and 100 degrees), fibre_stretch.png, J.png, contact_pressure.png (when the run has
-contact), frames.png (a strip over the run) and frames.gif, fibre_lengths.png and
-reactions.png. Works without a display (pyvista off-screen, matplotlib Agg).
+contact), frames.png (a strip over the run) and frames.gif, sections.png (cross-sections at three
+levels over the same steps: where each muscle sits against the others and the bones),
+fibre_lengths.png and reactions.png. Works without a display (pyvista off-screen, matplotlib Agg).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ def render_results(results_dir, out=None, frames: int = 6, gif: bool = True,
     """Render the results folder; returns the written files. Raises FemuscleError when the folder
     has no steps."""
     from femuscle.io.reader import load_results
-    from femuscle.render import plots, scenes
+    from femuscle.render import plots, scenes, sections
 
     res = load_results(results_dir)
     if not res.steps:
@@ -61,6 +62,9 @@ def render_results(results_dir, out=None, frames: int = 6, gif: bool = True,
     written.append(_save_strip(images, out / "frames.png"))
     if gif:
         written.append(_save_gif(images, out / "frames.gif"))
+    # knee runs: cut normal to the femur's long axis (y); others: normal to the mesh's long axis
+    axis = 1 if "knee" in time_label else None
+    written.append(sections.sections_png(pick, names, out / "sections.png", axis=axis, time_label=time_label))
     written.append(plots.fibre_lengths_png(res.tables.get("fibres", {}), out / "fibre_lengths.png"))
     written.append(plots.reactions_png(res.reactions, out / "reactions.png"))
     return [w for w in written if w is not None]
