@@ -216,3 +216,36 @@ def test_ramp_stabilisation_absent_zero_or_set(tmp_path):
         kp = assemble_knee(load_case(p))
         assert kp.steps[0].stabilisation == expect
         assert kp.steps[1].stabilisation is None  # the flexion: the solver's zeta = 0.1
+
+
+def test_every_bone_is_written_also_a_second_one_on_the_femur(tmp_path):
+    """A bone riding on a body that already has a surface (here a box fixed to the femur, away
+    from the muscle) is drawn in steps/bones_NNNN.vtp under its own name and moves with its body."""
+    import trimesh
+
+    from femuscle.io import load_results
+    from femuscle.runner import run_case
+
+    box = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
+    box.apply_translation((-0.10, -0.20, 0.10))
+    box.export(tmp_path / "box.stl")
+    text = RF.read_text()
+    text = text.replace('[bones.tibia]\nsurface = "builtin:tibia"\n',
+                        '[bones.tibia]\nsurface = "builtin:tibia"\n\n[bones.extra]\nsurface = "box.stl"\nbody = "femur"\n', 1)
+    text = text.replace("end_deg = 100.0", "end_deg = 2.0", 1).replace("step_deg = 5.0", "step_deg = 2.0", 1)
+    p = tmp_path / "case.toml"
+    p.write_text(text)
+    assert run_case(str(p), str(tmp_path / "out"), quiet=True) == 0
+    res = load_results(tmp_path / "out")
+    first, last = res.steps[0].bones(), res.steps[-1].bones()
+    names = list(last.field_data["bone_names"])
+    assert names == ["femur", "patella", "tibia", "extra"]
+    k = names.index("extra")
+    pts0 = first.extract_cells(np.flatnonzero(first.cell_data["bone"] == k)).points
+    pts1 = last.extract_cells(np.flatnonzero(last.cell_data["bone"] == k)).points
+    np.testing.assert_allclose(np.sort(pts1, axis=0), np.sort(np.asarray(box.vertices), axis=0), atol=1e-12)
+    np.testing.assert_allclose(pts1, pts0, atol=1e-12)
+    kp_ = names.index("patella")
+    p0 = first.extract_cells(np.flatnonzero(first.cell_data["bone"] == kp_)).points
+    p1 = last.extract_cells(np.flatnonzero(last.cell_data["bone"] == kp_)).points
+    assert np.abs(p1 - p0).max() > 1e-4  # the patella moved with 2 deg of flexion

@@ -75,6 +75,9 @@ class KneeProblem:
     contact_terms: list = field(default_factory=list)
     region_id: np.ndarray | None = None
     contact_excluded_nodes: dict[str, int] = field(default_factory=dict)
+    #: every bone of the case by its name, carrying its surface and its body's motion (several
+    #: bones may ride on one body, e.g. a second surface fixed to the femur)
+    bones: dict[str, RigidBody] = field(default_factory=dict)
 
 
 def _muscle_mesh(spec: KneeMuscleSpec, where: str) -> HexMesh:
@@ -351,7 +354,7 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
                   stabilisation=case.ramp_stabilisation),
              Step(1.0 + k.end_deg - k.start_deg, dt=k.step_deg, dt_min=k.min_step_deg, dt_max=k.max_step_deg, name="flexion")]
     return KneeProblem(case, model, problem, steps, mesh, blocks, bodies, labels, terms,
-                       np.concatenate(region_id), excluded)
+                       np.concatenate(region_id), excluded, bone_of)
 
 
 def _without_initial_overlap(make, x0, exclude: bool):

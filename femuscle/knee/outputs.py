@@ -183,10 +183,9 @@ class KneeOutputs:
             "stabilisation_force_fraction": f_stab / f_muscle if f_muscle > 0 else 0.0,
             "stabilisation_work_j": float(res.term_summary.get("stabilisation_work", 0.0)),
         })
-        if kp.case.output["bones"]:
-            bones = [(n, b.surface_at(res.time)) for n, b in kp.bodies.items() if b.vertices is not None]
+        if kp.case.output["bones"] and kp.bones:
             write_bones_vtp(self.out / "steps" / f"bones_{idx:04d}.vtp",
-                            [(n, v, kp.bodies[n].triangles) for n, v in bones])
+                            [(n, b.surface_at(res.time), b.triangles) for n, b in kp.bones.items()])
         self._write_tables()
         self.extra = self.summary(res)
         self.writer.summary_extra.update(self.extra)
