@@ -24,27 +24,35 @@ def long_axis(points: np.ndarray) -> int:
     return int(np.argmax(p.max(axis=0) - p.min(axis=0)))
 
 
+def _cut(data, axis: int, level: float, **kw):
+    """pyvista's plane cut of ``data`` by x[axis] = level (m)."""
+    normal = np.zeros(3)
+    normal[axis] = 1.0
+    origin = np.asarray(data.center, dtype=np.float64)
+    origin[axis] = level
+    return data.slice(normal=normal, origin=origin, **kw)
+
+
+def _vtk_cells(flat: np.ndarray) -> list[np.ndarray]:
+    """Point-id lists of VTK's flat cell layout (n, i0 .. i(n-1), n, ...)."""
+    out, k = [], 0
+    while k < len(flat):
+        n = int(flat[k])
+        out.append(np.asarray(flat[k + 1:k + 1 + n]))
+        k += n + 1
+    return out
+
+
 def section_polygons(grid, axis: int, level: float) -> list[tuple[np.ndarray, int]]:
     """The cut of a hexahedral pyvista grid by the plane x[axis] = level (m): one (k, 2) polygon
     per cut cell, in the plane's other two coordinates (m, ascending axis order), with the cell's
     ``material_id`` (-1 when the grid has none)."""
-    normal = np.zeros(3)
-    normal[axis] = 1.0
-    origin = np.asarray(grid.center, dtype=np.float64)
-    origin[axis] = level
-    cut = grid.slice(normal=normal, origin=origin, generate_triangles=False)
+    cut = _cut(grid, axis, level, generate_triangles=False)
     if cut.n_cells == 0:
         return []
-    keep = [i for i in range(3) if i != axis]
+    pts = np.asarray(cut.points)[:, [i for i in range(3) if i != axis]]
     mats = np.asarray(cut.cell_data["material_id"]) if "material_id" in cut.cell_data else np.full(cut.n_cells, -1)
-    faces = np.asarray(cut.faces)
-    out, k, c = [], 0, 0
-    while k < len(faces):  # vtk's flat layout: n, i0 .. i(n-1), n, ...
-        n = int(faces[k])
-        out.append((np.asarray(cut.points)[faces[k + 1:k + 1 + n]][:, keep], int(mats[c])))
-        k += n + 1
-        c += 1
-    return out
+    return [(pts[ids], int(m)) for ids, m in zip(_vtk_cells(np.asarray(cut.faces)), mats)]
 
 
 def polygon_area(poly: np.ndarray) -> float:
@@ -55,23 +63,11 @@ def polygon_area(poly: np.ndarray) -> float:
 
 def _outline_segments(surface, axis: int, level: float) -> list[np.ndarray]:
     """The cut of a triangulated surface (pyvista PolyData) by the plane: (2, 2) segments (m)."""
-    normal = np.zeros(3)
-    normal[axis] = 1.0
-    origin = np.asarray(surface.center, dtype=np.float64)
-    origin[axis] = level
-    cut = surface.slice(normal=normal, origin=origin)
+    cut = _cut(surface, axis, level)
     if cut.n_cells == 0:
         return []
-    keep = [i for i in range(3) if i != axis]
-    lines = np.asarray(cut.lines)
-    pts = np.asarray(cut.points)[:, keep]
-    segs, k = [], 0
-    while k < len(lines):
-        n = int(lines[k])
-        ids = lines[k + 1:k + 1 + n]
-        segs.extend(pts[ids[j:j + 2]] for j in range(n - 1))
-        k += n + 1
-    return segs
+    pts = np.asarray(cut.points)[:, [i for i in range(3) if i != axis]]
+    return [pts[ids[j:j + 2]] for ids in _vtk_cells(np.asarray(cut.lines)) for j in range(len(ids) - 1)]
 
 
 def sections_png(steps, material_names: list[str], out: Path, levels=None, axis: int | None = None,
