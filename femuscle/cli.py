@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from femuscle.errors import FemuscleError, interrupt_cause
 
-    _terminate_as_interrupt()
+    previous = _terminate_as_interrupt()
     try:
         return int(args.func(args) or 0)
     except FemuscleError as exc:
@@ -117,22 +117,29 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print("femuscle: interrupted; finished steps are kept", file=sys.stderr)
         return 130
+    finally:
+        # main() called from Python (tests, notebooks): the caller's SIGTERM handling comes back
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
 
 
-def _terminate_as_interrupt() -> None:
+def _terminate_as_interrupt():
     """Treat SIGTERM (a batch system's or ``timeout``'s stop) like Ctrl-C, so that a run records
     how it ended in summary.json and keeps its finished steps instead of dying mid-write (the
-    outputs are written atomically either way). Only possible from the main thread."""
+    outputs are written atomically either way). Only possible from the main thread; returns the
+    handler it replaced (None when it did not install one)."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
-        return
+        return None
 
     def _raise(signum, frame):
         raise KeyboardInterrupt(f"terminated by signal {signum}")
 
-    signal.signal(signal.SIGTERM, _raise)
+    return signal.signal(signal.SIGTERM, _raise)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -154,6 +154,24 @@ def test_force_on_a_folder_that_cannot_be_emptied(tmp_path, monkeypatch, capsys)
     assert "Traceback" not in err
 
 
+def test_main_gives_the_callers_sigterm_handler_back(tmp_path):
+    """main() turns SIGTERM into an interrupt only while it runs: called from Python (a test run,
+    a notebook), the caller's handler is back afterwards, also after an error."""
+    import signal
+
+    def mine(signum, frame):  # pragma: no cover - never delivered
+        pass
+
+    old = signal.signal(signal.SIGTERM, mine)
+    try:
+        assert main(["run", str(BLOCK), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+        assert signal.getsignal(signal.SIGTERM) is mine
+        assert main(["run", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "p"), "--quiet"]) == 2
+        assert signal.getsignal(signal.SIGTERM) is mine
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def test_sigterm_is_recorded_and_keeps_finished_steps(tmp_path):
     """A run stopped with SIGTERM (batch systems, ``timeout``) ends like Ctrl-C: exit code 130,
     summary.json says how it ended, and every step it finished is kept."""
