@@ -513,6 +513,13 @@ class KneeCase:
     #: where the flexion is damped); its end state is relaxed
     ramp_stabilisation: float | None = None
 
+    @property
+    def ramp_zeta(self) -> float:
+        """The stabilisation zeta step 0 runs with: ``ramp_stabilisation``, or the solver's when absent."""
+        if self.ramp_stabilisation is None:
+            return float(self.solver.get("stabilisation", 0.0))
+        return float(self.ramp_stabilisation)
+
     def muscle(self, name: str) -> KneeMuscleSpec:
         return next(m for m in self.muscles if m.name == name)
 

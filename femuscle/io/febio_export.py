@@ -566,8 +566,7 @@ def export_knee(case, out: str | os.PathLike, title: str | None = None, contact_
     if getattr(case, "matrix_continuation", 1.0) > 1.0:
         warnings.warn(f"{case.path}: matrix_continuation = {case.matrix_continuation:g} is not exported: the FEBio "
                       "file keeps G1, G2 at the case's values during the activation ramp", stacklevel=2)
-    zeta = max(float(getattr(case, "solver", {}).get("stabilisation", 0.0)),
-               float(getattr(case, "ramp_stabilisation", None) or 0.0))
+    zeta = max(float(getattr(case, "solver", {}).get("stabilisation", 0.0)), float(getattr(case, "ramp_zeta", 0.0)))
     if zeta > 0.0:
         warnings.warn(f"{case.path}: viscous stabilisation (zeta = {zeta:g}) is not exported: the FEBio file is "
                       "a plain quasi-static analysis", stacklevel=2)

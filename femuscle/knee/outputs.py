@@ -281,8 +281,7 @@ class KneeOutputs:
             "max_penetration_m": max(s["max_penetration_m"] for s in st),
             "stabilisation": {
                 "zeta": float(kp.case.solver.get("stabilisation", 0.0)),
-                "ramp_zeta": float(kp.case.solver.get("stabilisation", 0.0)
-                                   if kp.case.ramp_stabilisation is None else kp.case.ramp_stabilisation),
+                "ramp_zeta": kp.case.ramp_zeta,
                 "damped_steps": sum(1 for s in st if s.get("stabilisation_force_n", 0.0) > 0.0),
                 "max_force_n": max(s.get("stabilisation_force_n", 0.0) for s in st),
                 "max_force_fraction": max(s.get("stabilisation_force_fraction", 0.0) for s in st),

@@ -24,6 +24,11 @@ def long_axis(points: np.ndarray) -> int:
     return int(np.argmax(p.max(axis=0) - p.min(axis=0)))
 
 
+def _in_plane(axis: int) -> list[int]:
+    """The two coordinate indices of a plane normal to ``axis``, ascending."""
+    return [i for i in range(3) if i != axis]
+
+
 def _cut(data, axis: int, level: float, **kw):
     """pyvista's plane cut of ``data`` by x[axis] = level (m)."""
     normal = np.zeros(3)
@@ -50,7 +55,7 @@ def section_polygons(grid, axis: int, level: float) -> list[tuple[np.ndarray, in
     cut = _cut(grid, axis, level, generate_triangles=False)
     if cut.n_cells == 0:
         return []
-    pts = np.asarray(cut.points)[:, [i for i in range(3) if i != axis]]
+    pts = np.asarray(cut.points)[:, _in_plane(axis)]
     mats = np.asarray(cut.cell_data["material_id"]) if "material_id" in cut.cell_data else np.full(cut.n_cells, -1)
     return [(pts[ids], int(m)) for ids, m in zip(_vtk_cells(np.asarray(cut.faces)), mats)]
 
@@ -66,7 +71,7 @@ def _outline_segments(surface, axis: int, level: float) -> list[np.ndarray]:
     cut = _cut(surface, axis, level)
     if cut.n_cells == 0:
         return []
-    pts = np.asarray(cut.points)[:, [i for i in range(3) if i != axis]]
+    pts = np.asarray(cut.points)[:, _in_plane(axis)]
     return [pts[ids[j:j + 2]] for ids in _vtk_cells(np.asarray(cut.lines)) for j in range(len(ids) - 1)]
 
 
@@ -96,7 +101,7 @@ def sections_png(steps, material_names: list[str], out: Path, levels=None, axis:
         rgb = np.asarray(cmap(muscles.index(muscle) % 10)[:3])
         return tuple(rgb if region in ("", "muscle") else 0.55 * rgb)
 
-    keep = [_AXES[i] for i in range(3) if i != axis]
+    keep = [_AXES[i] for i in _in_plane(axis)]
     fig, axes = plt.subplots(len(levels), len(steps), figsize=(2.6 * len(steps), 2.6 * len(levels)),
                              squeeze=False)
     drawn = 0
