@@ -146,3 +146,50 @@ def test_summary_counts_the_saddle_states(tmp_path):
         solved = [r for r in s["steps"] if "negative_eigenvalues" in r]
         assert solved and (solved[-1]["negative_eigenvalues"] > 0) == (not correct)
         assert s["saddle_states"] == (len(solved) if not correct else 0)
+
+
+def _block_tangent(n: int, b: float):
+    """Upper triangle of I (n x n) with the coupling b between dofs 0 and 1: eigenvalues 1 +- b,
+    so for b > 1 one is negative, and K + delta |diag K| = (1 + delta) I + b (e01 + e10) is
+    positive definite exactly when delta > b - 1."""
+    import scipy.sparse as sp
+
+    A = sp.identity(n, format="lil")
+    A[0, 1] = b
+    return sp.csr_matrix(A)
+
+
+@pytest.mark.parametrize("b,cold", [(1.5, 1.0), (1.0005, 1e-3)])
+def test_inertia_shift_is_the_smallest_decade_that_removes_the_negative_eigenvalue(b, cold):
+    solver = NewtonSolver(_stretch_problem(), SolverSettings(progress=False, linear_solver="pardiso",
+                                                             inertia_correction=True))
+    n = solver.free.size
+    solver._matrix = lambda data, Kterm: _block_tangent(n, b)
+    before = solver.timings["n_factorize"]
+    solver._solve(None, None, np.ones(n), correct_inertia=True)
+    assert solver.last_correction == pytest.approx(cold)
+    assert solver.tangent_inertia[1] == 1 and solver.linear.inertia[1] == 0
+    # one plain factorisation, then the shifts 1e-6, 1e-5, ... up to the one that works
+    assert solver.timings["n_factorize"] - before == 1 + round(np.log10(cold / 1e-6)) + 1
+
+
+def test_inertia_shift_search_starts_a_decade_below_the_last_shift_that_worked():
+    solver = NewtonSolver(_stretch_problem(), SolverSettings(progress=False, linear_solver="pardiso",
+                                                             inertia_correction=True))
+    n = solver.free.size
+    counts, shifts = [], []
+    for b in (1.5, 1.5, 1.05, 1.0005, 3.0):  # needed shifts > 0.5, 0.5, 0.05, 5e-4, 2
+        solver._matrix = lambda data, Kterm, b=b: _block_tangent(n, b)
+        before = solver.timings["n_factorize"]
+        du = solver._solve(None, None, np.ones(n), correct_inertia=True)
+        counts.append(solver.timings["n_factorize"] - before)
+        shifts.append(solver.last_correction)
+        assert solver.linear.inertia[1] == 0  # the factorised matrix is positive definite
+        # and the step solves the shifted system (1 + delta) I + b (e01 + e10)
+        r = (1 + shifts[-1]) * du + np.r_[b * du[1], b * du[0], np.zeros(n - 2)] - 1.0
+        assert np.abs(r).max() < 1e-10
+    # cold search 1e-6 .. 1 (8 factorisations with the plain one); then from 0.1: fails, 1 works (3);
+    # from 0.1: works (2, the cold search's own 0.1); from 0.01: works, though 1e-3 would do
+    # (the shift needed fell by more than a decade); from 1e-3: ... 10 (6)
+    assert shifts == pytest.approx([1.0, 1.0, 0.1, 0.01, 10.0])
+    assert counts == [8, 3, 2, 2, 6]

@@ -61,7 +61,7 @@ class SolverSettings:
     ls_energy: bool = False
     #: factorise K + delta |diag K| where K has negative eigenvalues (PARDISO's inertia; no
     #: effect with the SciPy fallback, which reports none); see NewtonSolver._solve. delta
-    #: starts at inertia_delta0 and grows x10. Off by default: it makes Newton look for a
+    #: starts at inertia_delta0 (or a decade below the last shift that worked) and grows x10. Off by default: it makes Newton look for a
     #: minimum of the discrete energy, and with the seed's law the Q1P0 element has spurious
     #: minima (intra-element volume modes) below states that plain Newton finds as saddles
     #: (tests/test_solver_inertia.py, docs/knee.md)
@@ -155,9 +155,15 @@ class NewtonSolver:
         self._kv = np.zeros(self.model.n_dofs)
         #: the diagonal shift delta of the last corrected solve (None: the tangent was used as is)
         self.last_correction: float | None = None
+        #: the shift that made the most recent corrected tangent positive definite: the next
+        #: correction's search starts one decade below it (warm start, IPOPT's rule)
+        self._delta_found: float | None = None
         #: (positive, negative) eigenvalue counts of the last factorised tangent (PARDISO only)
         self.tangent_inertia: tuple[int, int] | None = None
-        self.timings = {"assembly": 0.0, "factorize": 0.0, "solve": 0.0, "n_assembly": 0, "n_factorize": 0}
+        #: seconds and counts; n_iterations counts every Newton iteration, also those of increments
+        #: that were cut back; n_factorize also the inertia correction's shifted factorisations
+        self.timings = {"assembly": 0.0, "factorize": 0.0, "solve": 0.0, "n_assembly": 0, "n_factorize": 0,
+                        "n_iterations": 0}
         self.results: list[StepResult] = []
         self._stab = None
         self._stab_on = False
@@ -222,7 +228,7 @@ class NewtonSolver:
     def _solve(self, data, Kterm, rhs_f: np.ndarray, correct_inertia: bool = False) -> np.ndarray:
         """Solve K du = rhs on the free dofs. ``correct_inertia`` (setting ``inertia_correction``,
         PARDISO only): when the factorised tangent has negative eigenvalues, K + delta |diag K|
-        is factorised instead, delta growing x10 from ``inertia_delta0`` until the inertia is
+        is factorised instead, delta growing x10 from :meth:`_first_shift` until the inertia is
         positive (IPOPT's inertia correction, Wachter & Biegler 2006): the step is then a descent
         direction of the energy, so Newton heads for a stable equilibrium instead of a saddle;
         where K is positive definite (near a stable solution) the step is Newton's own."""
@@ -238,7 +244,7 @@ class NewtonSolver:
                 rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
                 pos = np.nonzero(A.indices == rows)[0]
                 d = np.abs(A.data[pos])
-                delta = self.settings.inertia_delta0
+                delta = self._first_shift()
                 while True:
                     Ash = A.copy()
                     Ash.data[pos] += delta * d
@@ -248,6 +254,7 @@ class NewtonSolver:
                         break
                     delta *= 10.0
                 self.last_correction = delta
+                self._delta_found = delta
         except LinearSolverError as exc:
             raise _Increment(str(exc)) from exc
         t1 = _time.perf_counter()
@@ -259,6 +266,19 @@ class NewtonSolver:
         if not np.all(np.isfinite(x)):
             raise _Increment("linear solve returned non-finite values (singular tangent)")
         return x
+
+    def _first_shift(self) -> float:
+        """The first shift the inertia correction tries: ``inertia_delta0``, or one decade below
+        the shift that worked last (Wachter & Biegler 2006, §3.1: the shift needed changes slowly
+        between iterations, so a search from delta0 each time repeats the same failed
+        factorisations -- on the default rf_vi run more than half of all factorisations). The
+        shift found is still the smallest of its decade grid that gives a positive definite
+        matrix, as long as the shift needed does not fall by more than a decade from one
+        correction to the next."""
+        d0 = self.settings.inertia_delta0
+        if self._delta_found is None:
+            return d0
+        return max(d0, 0.1 * self._delta_found)
 
     # -- one increment -------------------------------------------------------------------
     def _apply_params(self, t: float) -> None:
@@ -371,6 +391,7 @@ class NewtonSolver:
             if it - it_pass >= s.max_iter:
                 raise _Increment(f"no convergence in {s.max_iter} iterations (residual {r_norm:.3e} N)")
             it += 1
+            self.timings["n_iterations"] += 1
             self.last_correction = None
             du_f = self._solve(data, Kt, -R[free], correct_inertia=s.inertia_correction)
             if e_ref is None:
