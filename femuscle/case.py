@@ -481,6 +481,10 @@ class ContactSpec:
     #: whose facets are not masters of the second pass: where two muscles' tendons merge into one
     #: (the quadriceps tendon) they are not two bodies in contact; the master keeps every facet
     exclude_regions: tuple[str, ...] = ()
+    #: only the elements of ``exclude_regions`` whose centroid's template coordinate w (0 at the
+    #: muscle's origin end, 1 at its insertion end) lies in [lo, hi] are excluded, e.g. the last
+    #: part of a tendon near the attachment where two tendons merge
+    exclude_w_range: tuple[float, float] = (0.0, 1.0)
     #: muscle-muscle only: the master seen as the smooth vertex blend instead of its facets
     #: (femuscle.contact.term.DeformableContact smooth_master), with tangential radius (m)
     smooth_master: bool = False
@@ -740,6 +744,14 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
         regions = c.get("exclude_regions", list, [])
         if not all(isinstance(r, str) and r for r in regions):
             raise c.fail("exclude_regions", f"expected a list of element-set names, got {regions!r}")
+        w_range = c.get("exclude_w_range", list, None)
+        if w_range is not None:
+            if not (len(w_range) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in w_range)
+                    and 0.0 <= w_range[0] < w_range[1] <= 1.0):
+                raise c.fail("exclude_w_range", f"expected [lo, hi] with 0 <= lo < hi <= 1 (template w), got {w_range!r}")
+            if not regions:
+                raise c.fail("exclude_w_range", "needs exclude_regions (it narrows the excluded regions)")
+        w_range = (0.0, 1.0) if w_range is None else (float(w_range[0]), float(w_range[1]))
         smooth = c.get("smooth_master", bool, False)
         hs = c.get("smoothing_radius_m", float, None)
         if hs is not None and not hs > 0:
@@ -752,7 +764,7 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
             raise c.fail("smoothing_radius_m", "needs smooth_master = true")
         c.finish()
         contacts.append(ContactSpec(slave, master, kind, ps, alt, sr, two, excl, tuple(regions),
-                                    smooth, hs))
+                                    w_range, smooth, hs))
 
     solver = _read_solver(top)
     out_r = top.table("output", None) or _Reader(path, {}, "output")

@@ -187,8 +187,11 @@ def test_contact_exclude_regions_thins_the_slave_only(tmp_path):
     kp = assemble_knee(case)
     pair = [t for t in kp.problem.terms if "vastus_intermedius" in t.name and "rectus_femoris" in t.name][0]
     rf = kp.muscles["rectus_femoris"]
-    tendon_el = rf.mesh.element_sets["tendon"] + rf.element_offset
-    tendon_nodes = np.unique(kp.mesh.cells[tendon_el])
+    spec = [c for c in case.contact if c.master == "vastus_intermedius"][0]
+    lo, hi = spec.exclude_w_range
+    tendon_el = rf.mesh.element_sets["tendon"]
+    w = rf.mesh.template_uvw[rf.mesh.cells[tendon_el]][:, :, 2].mean(axis=1)
+    tendon_nodes = np.unique(kp.mesh.cells[tendon_el[(w >= lo) & (w <= hi)] + rf.element_offset])
     slaves = pair.passes[0].slave
     assert slaves.size > 0 and not np.isin(slaves, tendon_nodes).any()
     vi = kp.muscles["vastus_intermedius"]
@@ -200,6 +203,48 @@ def test_contact_exclude_regions_thins_the_slave_only(tmp_path):
     p.write_text(text)
     with pytest.raises(CaseError, match=r"exclude_regions.*no element set 'tendom'.*did you mean 'tendon'"):
         assemble_knee(load_case(p))
+
+
+def test_contact_exclude_w_range_keeps_the_rest_of_the_region(tmp_path):
+    """exclude_w_range = [0.9, 1]: only the tendon elements with centroid w >= 0.9 (the distal end
+    of the RF's distal tendon) lose their slave nodes; the proximal tendon and the rest of the
+    distal one stay slaves. Bad ranges, or a range without exclude_regions, are CaseErrors."""
+    import re
+
+    from femuscle.knee.assemble import assemble_knee
+
+    base = (CASES / "rf_vi_knee_coarse.toml").read_text()
+    base = re.sub(r"exclude_w_range = \[[^\]]*\]\n", "", base)
+
+    def case_with(line: str, drop_regions: bool = False):
+        text = base.replace('exclude_regions = ["tendon"]', "" if drop_regions else 'exclude_regions = ["tendon"]\n' + line)
+        if drop_regions:
+            text = text.replace("two_pass = false", "two_pass = false\n" + line)
+        p = tmp_path / "c.toml"
+        p.write_text(text)
+        return load_case(p)
+
+    def slaves_of(case):
+        kp = assemble_knee(case)
+        pair = [t for t in kp.problem.terms if t.name == "rectus_femoris/vastus_intermedius"][0]
+        return kp, pair.passes[0].slave
+
+    kp, slaves = slaves_of(case_with("exclude_w_range = [0.9, 1.0]"))
+    rf = kp.muscles["rectus_femoris"]
+    tendon_el = rf.mesh.element_sets["tendon"]
+    w = rf.mesh.template_uvw[rf.mesh.cells[tendon_el]][:, :, 2].mean(axis=1)
+    near = np.unique(rf.mesh.cells[tendon_el[w >= 0.9]]) + rf.node_offset
+    rest = np.setdiff1d(np.unique(rf.mesh.cells[tendon_el[w < 0.9]]) + rf.node_offset, near)
+    assert near.size and not np.isin(slaves, near).any()
+    kept = np.isin(rest, slaves)
+    assert kept.sum() > 0.3 * rest.size  # the surface ones of the rest (interior nodes are never slaves)
+    _, all_excluded = slaves_of(case_with("exclude_w_range = [0.0, 1.0]"))
+    assert all_excluded.size < slaves.size
+    for bad in ("[0.9]", "[1.0, 0.9]", "[-0.1, 1.0]", "[0.5, 1.5]", '["a", 1.0]'):
+        with pytest.raises(CaseError, match=r"exclude_w_range.*expected \[lo, hi\]"):
+            case_with(f"exclude_w_range = {bad}")
+    with pytest.raises(CaseError, match=r"exclude_w_range.*needs exclude_regions"):
+        case_with("exclude_w_range = [0.9, 1.0]", drop_regions=True)
 
 
 def test_ramp_stabilisation_absent_zero_or_set(tmp_path):

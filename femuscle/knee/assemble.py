@@ -292,7 +292,8 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
     for i, c in enumerate(case.contact):
         label = f"{c.slave}/{c.master}"
         slave = _without_regions(QuadSurface.from_mesh(mesh, None, elements=blocks[c.slave].elements, name=c.slave),
-                                 blocks[c.slave], c.exclude_regions, f"{path}: contact[{i}]")
+                                 blocks[c.slave], c.exclude_regions, f"{path}: contact[{i}]",
+                                 c.exclude_w_range)
         try:
             if c.kind == "rigid":
                 bone = bone_of[c.master]
@@ -382,9 +383,11 @@ def _initial_overlap(term, x0: np.ndarray, tol: float = 1e-4) -> np.ndarray:
     return np.flatnonzero(np.nan_to_num(g, nan=1.0) < -tol)
 
 
-def _without_regions(surface, block: "MuscleBlock", regions: tuple[str, ...], where: str):
-    """The surface without the facets of the block's elements in the named element sets (and
-    without the nodes those facets carry, so that no node of an excluded region is a slave)."""
+def _without_regions(surface, block: "MuscleBlock", regions: tuple[str, ...], where: str,
+                     w_range: tuple[float, float] = (0.0, 1.0)):
+    """The surface without the facets of the block's elements in the named element sets whose
+    centroid's template w lies in ``w_range`` (and without the nodes those facets carry, so that
+    no node of an excluded region is a slave)."""
     if not regions:
         return surface
     sets = block.mesh.element_sets
@@ -393,7 +396,9 @@ def _without_regions(surface, block: "MuscleBlock", regions: tuple[str, ...], wh
         if r not in sets:
             raise CaseError(f"{where}.exclude_regions: muscle {block.name!r} has no element set {r!r}"
                             f"{_suggest(r, sets)}; sets: {', '.join(sorted(sets))}")
-        drop.append(np.asarray(sets[r], dtype=np.int64) + block.element_offset)
+        el = np.asarray(sets[r], dtype=np.int64)
+        w = block.mesh.template_uvw[block.mesh.cells[el]][:, :, 2].mean(axis=1)
+        drop.append(el[(w >= w_range[0]) & (w <= w_range[1])] + block.element_offset)
     cut = np.isin(surface.elements, np.concatenate(drop))
     if not cut.any():
         return surface
