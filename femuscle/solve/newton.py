@@ -61,9 +61,10 @@ class SolverSettings:
     ls_energy: bool = False
     #: factorise K + delta |diag K| where K has negative eigenvalues (PARDISO's inertia; no
     #: effect with the SciPy fallback, which reports none); see NewtonSolver._solve. delta
-    #: starts at inertia_delta0 (or a decade below the last shift that worked) and grows x10. Off by default: it makes Newton look for a
-    #: minimum of the discrete energy, and with the seed's law the Q1P0 element has spurious
-    #: minima (intra-element volume modes) below states that plain Newton finds as saddles
+    #: starts at inertia_delta0 (or a decade below the last shift that worked) and grows x10.
+    #: Off by default: it makes Newton look for a minimum of the discrete energy, and with the
+    #: seed's law the Q1P0 element has spurious minima (intra-element volume modes) below states
+    #: that plain Newton finds as saddles
     #: (tests/test_solver_inertia.py, docs/knee.md)
     inertia_correction: bool = False
     inertia_delta0: float = 1e-6
@@ -269,7 +270,7 @@ class NewtonSolver:
 
     def _first_shift(self) -> float:
         """The first shift the inertia correction tries: ``inertia_delta0``, or one decade below
-        the shift that worked last (Wachter & Biegler 2006, §3.1: the shift needed changes slowly
+        the shift that worked last (Wachter & Biegler 2006, inertia correction: the shift needed changes slowly
         between iterations, so a search from delta0 each time repeats the same failed
         factorisations -- on the default rf_vi run more than half of all factorisations). The
         shift found is still the smallest of its decade grid that gives a positive definite
