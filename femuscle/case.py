@@ -744,14 +744,17 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
         regions = c.get("exclude_regions", list, [])
         if not all(isinstance(r, str) and r for r in regions):
             raise c.fail("exclude_regions", f"expected a list of element-set names, got {regions!r}")
-        w_range = c.get("exclude_w_range", list, None)
+        try:
+            w_range = c.floats("exclude_w_range", 2, None)
+        except CaseError:
+            w_range = []  # not two numbers: reported below with the range it must be
         if w_range is not None:
-            if not (len(w_range) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in w_range)
-                    and 0.0 <= w_range[0] < w_range[1] <= 1.0):
-                raise c.fail("exclude_w_range", f"expected [lo, hi] with 0 <= lo < hi <= 1 (template w), got {w_range!r}")
+            if not (len(w_range) == 2 and 0.0 <= w_range[0] < w_range[1] <= 1.0):
+                raise c.fail("exclude_w_range", "expected [lo, hi] with 0 <= lo < hi <= 1 (template w), "
+                                                f"got {c.data['exclude_w_range']!r}")
             if not regions:
                 raise c.fail("exclude_w_range", "needs exclude_regions (it narrows the excluded regions)")
-        w_range = (0.0, 1.0) if w_range is None else (float(w_range[0]), float(w_range[1]))
+        w_range = (0.0, 1.0) if w_range is None else tuple(w_range)
         smooth = c.get("smooth_master", bool, False)
         hs = c.get("smoothing_radius_m", float, None)
         if hs is not None and not hs > 0:

@@ -270,9 +270,9 @@ class NewtonSolver:
 
     def _first_shift(self) -> float:
         """The first shift the inertia correction tries: ``inertia_delta0``, or one decade below
-        the shift that worked last (Wachter & Biegler 2006, inertia correction: the shift needed changes slowly
-        between iterations, so a search from delta0 each time repeats the same failed
-        factorisations -- on the default rf_vi run more than half of all factorisations). The
+        the shift that worked last (Wachter & Biegler 2006, inertia correction: the shift needed
+        changes slowly between iterations, so a search from delta0 each time repeats the same
+        failed factorisations -- on the default rf_vi run more than half of all of them). The
         shift found is still the smallest of its decade grid that gives a positive definite
         matrix, as long as the shift needed does not fall by more than a decade from one
         correction to the next."""
