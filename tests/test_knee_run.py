@@ -130,3 +130,12 @@ def test_resume_continues_to_the_same_state(passive_run, tmp_path):
     assert len(read_pvd(out / "run.pvd")) > n5
     ang = [float(r["knee_flexion_deg"]) for r in _rows(out / "lengths.csv") if r["part"] == "mtu"]
     assert ang == sorted(ang) and ang[-1] == pytest.approx(10.0)
+    # every table keeps the steps of the first run (fibres.csv was once rewritten with the
+    # resumed steps only): all cover the same steps, from step 0 on
+    steps = sorted({int(r["step"]) for r in _rows(out / "lengths.csv")})
+    assert steps == list(range(len(steps)))
+    for name in ("fibres.csv", "reactions.csv"):
+        assert sorted({int(r["step"]) for r in _rows(out / name)}) == steps, name
+    fib_full = [(r["step"], r["fibre_id"], float(r["length_m"])) for r in _rows(full / "fibres.csv")]
+    fib_res = [(r["step"], r["fibre_id"], float(r["length_m"])) for r in _rows(out / "fibres.csv")]
+    assert len(fib_res) == len(fib_full)

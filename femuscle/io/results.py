@@ -59,6 +59,13 @@ class ResultsWriter:
             with open(self.out / "reactions.csv", newline="") as fh:
                 rows = list(csv.reader(fh))[1:]
             self.reaction_rows = [[int(r[0]), float(r[1]), r[2], *map(float, r[3:])] for r in rows]
+            # fibres.csv is rewritten whole at every step: without its earlier rows a resumed run
+            # would keep only the fibre lengths of the steps it adds
+            if (self.out / "fibres.csv").exists():
+                with open(self.out / "fibres.csv", newline="") as fh:
+                    rows = list(csv.reader(fh))[1:]
+                self.fibre_rows = [[int(r[0]), float(r[1]), r[2], int(r[3]), float(r[4]), float(r[5])]
+                                   for r in rows]
             self.step_rows = json.loads((self.out / "summary.json").read_text()).get("steps", [])
         else:
             with open(self.out / "log.txt", "w", encoding="utf-8"):
