@@ -58,9 +58,9 @@ BAD = [
     (("end_deg = 100.0", "end_degs = 100.0"), "knee.end_degs", "did you mean 'end_deg'"),
     (('law = "blemker_muscle"', 'law = "blemker_muscle"\nsigma_mx = 1.0'), "materials.muscle.sigma_mx", "did you mean 'sigma_max'"),
     (('body = "patella"', 'body = "patela"'), "attachments[1].body", "patella"),
-    (("max_iter = 40", "max_iter = 40\nstabilisation = -0.1"), "solver.stabilisation", "must be >= 0"),
+    (("max_iter = 300", "max_iter = 300\nstabilisation = -0.1"), "solver.stabilisation", "must be >= 0"),
     (("value = 0.2", "value = 0.2\nramp_stabilisation = -1.0"), "activation.ramp_stabilisation", ">= 0"),
-    (("max_iter = 40", 'max_iter = 40\nstabilise_about = "previous"'), "solver.stabilise_about", "'predictor' or 'last'"),
+    (("max_iter = 300", 'max_iter = 300\nstabilise_about = "previous"'), "solver.stabilise_about", "'predictor' or 'last'"),
     (('master = "femur"', 'master = "femur"\nsmooth_master = true'), "contact[0].smooth_master", "muscle-muscle contact only"),
     (('master = "femur"', 'master = "femur"\nsmoothing_radius_m = 0.01'), "contact[0].smoothing_radius_m", "muscle-muscle"),
 ]
@@ -253,7 +253,7 @@ def test_ramp_stabilisation_absent_zero_or_set(tmp_path):
     from femuscle.knee.assemble import assemble_knee
 
     base = (CASES / "rectus_femoris_coarse.toml").read_text()
-    damped = base.replace("max_iter = 40", "max_iter = 40\nstabilisation = 0.1", 1)
+    damped = base.replace("max_iter = 300", "max_iter = 300\nstabilisation = 0.1", 1)
     for extra, expect in (("", None), ("\nramp_stabilisation = 0.0", 0.0),
                           ("\nramp_stabilisation = 0.02", 0.02)):
         p = tmp_path / "c.toml"
