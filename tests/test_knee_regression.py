@@ -1,4 +1,6 @@
-"""Regression: the coarse rf_vi case end to end through the CLI.
+"""Regression: the coarse rf_vi case end to end through the CLI (and, marked slow, the main job
+``cases/rf_vi_knee.toml``: ~26 min single-threaded; ``python -m pytest -m slow
+tests/test_knee_regression.py``).
 
 The run must reach 100 deg (exit code 0) and satisfy the issue's invariants in every state it
 kept: contact penetration <= 0.5 mm, every tracked fibre reported in every state, moment-arm peaks
@@ -19,21 +21,23 @@ import pytest
 from femuscle.io.vtk import read_pvd
 
 ROOT = Path(__file__).resolve().parents[1]
-CASE = ROOT / "cases" / "rf_vi_knee_coarse.toml"
+CASES = ROOT / "cases"
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("rf_vi") / "run"
-    r = subprocess.run([sys.executable, "-m", "femuscle.cli", "run", str(CASE), "--out", str(out), "--quiet"],
-                       capture_output=True, text=True, timeout=900)
+@pytest.fixture(scope="module", params=["rf_vi_knee_coarse", pytest.param("rf_vi_knee", marks=pytest.mark.slow)])
+def run(request, tmp_path_factory):
+    case = CASES / f"{request.param}.toml"
+    out = tmp_path_factory.mktemp(request.param) / "run"
+    r = subprocess.run([sys.executable, "-m", "femuscle.cli", "run", str(case), "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, timeout=900 if "coarse" in request.param else 5400)
     # its duration is measured by benchmarks/bench_knee.py, not asserted here
     return r, out
 
 
 def test_run_reaches_100_degrees(run):
     """Since the RF-VI pair sees the VI as a smooth surface (smooth_master) the coarse case runs
-    0 -> 100 deg; a stop (exit 3, which the CLI tests cover on a small case) is a regression."""
+    0 -> 100 deg, and the main job since the case files allow 300 Newton iterations per solve; a
+    stop (exit 3, which the CLI tests cover on a small case) is a regression."""
     r, out = run
     assert "Traceback" not in r.stderr
     s = json.loads((out / "summary.json").read_text())
