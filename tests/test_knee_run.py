@@ -136,6 +136,4 @@ def test_resume_continues_to_the_same_state(passive_run, tmp_path):
     assert steps == list(range(len(steps)))
     for name in ("fibres.csv", "reactions.csv"):
         assert sorted({int(r["step"]) for r in _rows(out / name)}) == steps, name
-    fib_full = [(r["step"], r["fibre_id"], float(r["length_m"])) for r in _rows(full / "fibres.csv")]
-    fib_res = [(r["step"], r["fibre_id"], float(r["length_m"])) for r in _rows(out / "fibres.csv")]
-    assert len(fib_res) == len(fib_full)
+    assert len(_rows(out / "fibres.csv")) == len(_rows(full / "fibres.csv"))

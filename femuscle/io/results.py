@@ -56,16 +56,13 @@ class ResultsWriter:
             from femuscle.io.vtk import read_pvd
 
             self.entries = read_pvd(self.out / "run.pvd") if (self.out / "run.pvd").exists() else []
-            with open(self.out / "reactions.csv", newline="") as fh:
-                rows = list(csv.reader(fh))[1:]
-            self.reaction_rows = [[int(r[0]), float(r[1]), r[2], *map(float, r[3:])] for r in rows]
+            self.reaction_rows = [[int(r[0]), float(r[1]), r[2], *map(float, r[3:])]
+                                  for r in _csv_rows(self.out / "reactions.csv")]
             # fibres.csv is rewritten whole at every step: without its earlier rows a resumed run
             # would keep only the fibre lengths of the steps it adds
             if (self.out / "fibres.csv").exists():
-                with open(self.out / "fibres.csv", newline="") as fh:
-                    rows = list(csv.reader(fh))[1:]
                 self.fibre_rows = [[int(r[0]), float(r[1]), r[2], int(r[3]), float(r[4]), float(r[5])]
-                                   for r in rows]
+                                   for r in _csv_rows(self.out / "fibres.csv")]
             self.step_rows = json.loads((self.out / "summary.json").read_text()).get("steps", [])
         else:
             with open(self.out / "log.txt", "w", encoding="utf-8"):
@@ -210,6 +207,12 @@ class ResultsWriter:
                          activation=res.activation if res.activation is not None else np.zeros(0), **extra)
 
         write_atomic(self.out / "checkpoint" / "state.npz", _w)
+
+
+def _csv_rows(path: Path) -> list[list[str]]:
+    """The rows of a CSV file written by :class:`ResultsWriter`, without its header."""
+    with open(path, newline="") as fh:
+        return list(csv.reader(fh))[1:]
 
 
 def check_results_folder(out: str | os.PathLike, resume: bool, force: bool) -> Path:
