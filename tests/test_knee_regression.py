@@ -24,12 +24,13 @@ ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "cases"
 
 
-@pytest.fixture(scope="module", params=["rf_vi_knee_coarse", pytest.param("rf_vi_knee", marks=pytest.mark.slow)])
+@pytest.fixture(scope="module", params=[pytest.param(("rf_vi_knee_coarse", 900), id="rf_vi_knee_coarse"),
+                                        pytest.param(("rf_vi_knee", 5400), id="rf_vi_knee", marks=pytest.mark.slow)])
 def run(request, tmp_path_factory):
-    case = CASES / f"{request.param}.toml"
-    out = tmp_path_factory.mktemp(request.param) / "run"
-    r = subprocess.run([sys.executable, "-m", "femuscle.cli", "run", str(case), "--out", str(out), "--quiet"],
-                       capture_output=True, text=True, timeout=900 if "coarse" in request.param else 5400)
+    name, timeout_s = request.param
+    out = tmp_path_factory.mktemp(name) / "run"
+    r = subprocess.run([sys.executable, "-m", "femuscle.cli", "run", str(CASES / f"{name}.toml"), "--out", str(out),
+                        "--quiet"], capture_output=True, text=True, timeout=timeout_s)
     # its duration is measured by benchmarks/bench_knee.py, not asserted here
     return r, out
 
