@@ -96,7 +96,7 @@ def run_one(case_path: str, assignments: list[str]) -> dict:
         "last_knee_flexion_deg": summ["last_knee_flexion_deg"], "last_activation": summ["last_activation"],
         "build_s": t_build, "compile_s": compile_s, "solve_s": t_solve, "wall_s": time.perf_counter() - t0,
         "steps": summ["steps"], "newton_iterations": summ["newton_iterations"], "all_iterations": iters,
-        "factorisations": tm["n_factorize"],
+        "factorisations": tm["n_factorize"], "analyses": tm.get("n_analysis", 0),
         "ms_per_iteration": {"assembly": 1e3 * assembly / iters, "contact": 1e3 * contact["t"] / iters,
                              "linear_solve": 1e3 * linear / iters, "other": 1e3 * other / iters},
         "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -122,13 +122,13 @@ def main() -> None:
             continue
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
     print("| case | hex | status | knee reached (deg) | activation | wall (s) | compile (s) | steps | Newton its "
-          "(all) | factorisations | ms/it assembly | contact | linear | other | peak MB |")
+          "(all) | factorisations (analyses) | ms/it assembly | contact | linear | other | peak MB |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         m = r["ms_per_iteration"]
         print(f"| {r['case']} {' '.join(r['set'])} | {r['n_hex']} | {r['status'][:60]} | {r['last_knee_flexion_deg']} "
               f"| {r['last_activation']:.3g} | {r['wall_s']:.1f} | {r['compile_s']:.2f} | {r['steps']} "
-              f"| {r['newton_iterations']} ({r['all_iterations']}) | {r['factorisations']} | {m['assembly']:.1f} | {m['contact']:.1f} | {m['linear_solve']:.1f} "
+              f"| {r['newton_iterations']} ({r['all_iterations']}) | {r['factorisations']} ({r['analyses']}) | {m['assembly']:.1f} | {m['contact']:.1f} | {m['linear_solve']:.1f} "
               f"| {m['other']:.1f} | {r['peak_memory_mb']:.0f} |")
 
 

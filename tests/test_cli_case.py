@@ -196,7 +196,7 @@ def test_sigterm_is_recorded_and_keeps_finished_steps(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted; finished steps are kept" in err and "Traceback" not in err
     s = json.loads((out / "summary.json").read_text())
-    assert s["status"] == "failed" and "terminated by signal" in s["message"]
+    assert s["status"] == "interrupted" and "terminated by signal" in s["message"]
     entries = read_pvd(out / "run.pvd")
     assert entries and all((out / f).exists() for _, f in entries)
     assert (out / "checkpoint" / "state.npz").exists()

@@ -404,3 +404,39 @@ def test_each_multiplier_update_gets_its_own_newton_budget():
     r2 = NewtonSolver(pb, SolverSettings(progress=False, max_iter=budget, max_cutbacks=0)).solve([Step(1.0)])[-1]
     assert r2.term_summary["augmentations"] == 4
     np.testing.assert_allclose(r2.u, r.u, rtol=0, atol=1e-12)
+
+
+def test_al_update_all_updates_every_term_in_one_pass():
+    """``al_update = "all"``: at a converged state every contact term whose penetration exceeds
+    its tolerance updates its multipliers, and Newton runs once for all of them; "first" (the
+    default) updates one term per pass. Both end at the same state to within the AL tolerance,
+    "all" in fewer passes."""
+    from femuscle.solve.newton import NewtonSolver
+
+    delta = 1e-5
+    n = 2
+    tol = 1e-3 * delta
+    results = {}
+    for mode in ("first", "all"):
+        pb, _ = _block_on_plane(n=n, delta=delta)
+        mesh = pb.model.mesh
+        # the bottom face split into two contact terms (x < L/2 and x > L/2)
+        faces = [np.column_stack([np.arange(n * n)[half], np.zeros(n, dtype=int)])
+                 for half in (np.arange(n * n) % n == 0, np.arange(n * n) % n == 1)]
+        terms = [RigidContact(QuadSurface.from_mesh(mesh, face_set=f, name=f"bottom{k}"),
+                              RigidPlane([0, 0, 0], [0, 0, 1]), bulk_modulus=K, shear_modulus=MU,
+                              al_tolerance=tol, al_max_iter=20, name=f"half{k}")
+                 for k, f in enumerate(faces)]
+        pb.terms[:] = terms
+        msgs: list[str] = []
+        r = NewtonSolver(pb, SolverSettings(progress=False, al_update=mode), log=msgs.append).solve([Step(1.0)])[-1]
+        passes = [m for m in msgs if "multipliers updated" in m]
+        results[mode] = (r, passes, [t.step_summary()["augmentations"] for t in terms])
+    (r1, p1, a1), (r2, p2, a2) = results["first"], results["all"]
+    for r in (r1, r2):
+        assert r.term_summary["max_penetration"] <= tol
+    # both halves penetrate alike: "first" alternates between them, "all" updates both at once
+    assert all("half0" in m and "half1" in m for m in p2)
+    assert min(a1) >= 2 and len(p1) == sum(a1) and len(p2) == max(a2) < len(p1)
+    np.testing.assert_allclose(r2.u, r1.u, rtol=0, atol=tol)
+    assert r2.iterations < r1.iterations

@@ -137,3 +137,32 @@ def test_resume_continues_to_the_same_state(passive_run, tmp_path):
     for name in ("fibres.csv", "reactions.csv"):
         assert sorted({int(r["step"]) for r in _rows(out / name)}) == steps, name
     assert len(_rows(out / "fibres.csv")) == len(_rows(full / "fibres.csv"))
+
+
+def test_interrupted_run_records_interrupted_and_keeps_its_steps(tmp_path, monkeypatch, capsys):
+    """Ctrl-C (here: a KeyboardInterrupt after the second flexion state) ends the run with exit
+    code 130, status "interrupted" in summary.json (not "failed") and every finished step kept."""
+    from femuscle.knee.outputs import KneeOutputs
+
+    orig = KneeOutputs.on_step
+    seen = []
+    times = []
+
+    def on_step(self, res, solver=None):
+        orig(self, res, solver)
+        seen.append(res.index)
+        times.append(res.time)
+        if sum(1 for t in times if t > 1.0) == 2:  # load parameter = 1 + knee angle (deg)
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(KneeOutputs, "on_step", on_step)
+    out = tmp_path / "run"
+    assert main(["run", str(_case(tmp_path, 10.0, "c10.toml")), "--out", str(out), "--quiet"]) == 130
+    assert "interrupted; finished steps are kept" in capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["message"].startswith("KeyboardInterrupt")
+    assert s["steps"] == seen[-1] and "solver_timings" in s
+    # the step files of the activated 0 deg state and of every flexion state reached
+    entries = read_pvd(out / "run.pvd")
+    assert len(entries) == 3 and all((out / f).exists() for _, f in entries)
+    assert entries[-1][0] == pytest.approx(s["last_knee_flexion_deg"]) and s["last_knee_flexion_deg"] > 0.0

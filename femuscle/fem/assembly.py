@@ -170,3 +170,80 @@ def element_matvec(ke, edofs, v, out):
             for c in range(24):
                 s += ke[e, r, c] * v[edofs[e, c]]
             out[edofs[e, r]] += s
+
+
+@nb.njit(cache=True)
+def _locate(indptr, indices, sub_ptr, sub_idx, out):
+    """out[k] = position in (indptr, indices) of entry k of the sorted CSR structure (sub_ptr,
+    sub_idx), or -1 where that entry is not stored; returns the number of missing entries."""
+    missing = 0
+    for r in range(sub_ptr.shape[0] - 1):
+        lo0 = indptr[r]
+        hi0 = indptr[r + 1]
+        for k in range(sub_ptr[r], sub_ptr[r + 1]):
+            c = sub_idx[k]
+            lo = lo0
+            hi = hi0
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if indices[mid] < c:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            if lo < hi0 and indices[lo] == c:
+                out[k] = lo
+            else:
+                out[k] = -1
+                missing += 1
+    return missing
+
+
+class GrowingPattern:
+    """The element pattern plus every extra entry a force term (contact) has added so far.
+
+    Contact couples nodes of different bodies, and which pairs are active changes from one
+    Newton iteration to the next; a matrix whose sparsity follows them would make PARDISO redo
+    its symbolic analysis (as costly as a factorisation) nearly every iteration. Here the pattern
+    only grows: entries once seen stay stored (as zeros when inactive), so the analysis is redone
+    only when a coupling appears that was never active before."""
+
+    def __init__(self, base: SparsePattern) -> None:
+        self.base = base
+        self.indptr = base.indptr
+        self.indices = base.indices
+        self._base_pos = np.arange(base.nnz, dtype=np.int64)
+        #: times the pattern grew (each costs one symbolic analysis in PARDISO)
+        self.n_grown = 0
+
+    @property
+    def nnz(self) -> int:
+        return int(self.indices.shape[0])
+
+    def _grow(self, extra: sp.csr_matrix) -> None:
+        n = self.base.n_free
+        cur = sp.csr_matrix((np.ones(self.nnz, dtype=np.int8), self.indices, self.indptr), shape=(n, n))
+        add = sp.csr_matrix((np.ones(extra.nnz, dtype=np.int8), extra.indices, extra.indptr), shape=(n, n))
+        union = cur + add  # int8 ones: no entry cancels
+        union.sort_indices()
+        self.indptr = union.indptr.astype(np.int32)
+        self.indices = union.indices.astype(np.int32)
+        self._base_pos = np.empty(self.base.nnz, dtype=np.int64)
+        _locate(self.indptr, self.indices, self.base.indptr, self.base.indices, self._base_pos)
+        self.n_grown += 1
+
+    def matrix(self, data: np.ndarray, extra: sp.csr_matrix | None) -> sp.csr_matrix:
+        """The element matrix (``data`` on the base pattern) plus ``extra`` (free dofs, the
+        stored triangle, canonical CSR), on the grown pattern."""
+        if extra is None or extra.nnz == 0:
+            out = np.zeros(self.nnz)
+        else:
+            pos = np.empty(extra.nnz, dtype=np.int64)
+            if _locate(self.indptr, self.indices, extra.indptr, extra.indices, pos):
+                self._grow(extra)
+                _locate(self.indptr, self.indices, extra.indptr, extra.indices, pos)
+            out = np.zeros(self.nnz)
+            out[pos] = extra.data  # canonical: each entry once
+        out[self._base_pos] += data
+        m = sp.csr_matrix((out, self.indices, self.indptr), shape=(self.base.n_free, self.base.n_free))
+        m.has_sorted_indices = True
+        return m

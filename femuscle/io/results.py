@@ -145,8 +145,9 @@ class ResultsWriter:
 
     def record_run(self, run, quiet: bool = False) -> int:
         """Call ``run()`` (the solve) and record in summary.json how it ended: "converged",
-        "unconverged" (ConvergenceError, re-raised) or "failed" (anything else, re-raised)."""
-        from femuscle.errors import ConvergenceError, failure_message
+        "unconverged" (ConvergenceError, re-raised), "interrupted" (Ctrl-C or SIGTERM, however
+        wrapped; re-raised) or "failed" (anything else, re-raised)."""
+        from femuscle.errors import ConvergenceError, failure_message, interrupt_cause
 
         try:
             run()
@@ -154,7 +155,7 @@ class ResultsWriter:
             self.finish("unconverged", str(exc))
             raise
         except BaseException as exc:
-            self.finish("failed", failure_message(exc))
+            self.finish("interrupted" if interrupt_cause(exc) is not None else "failed", failure_message(exc))
             raise
         self.finish("converged")
         if not quiet:
@@ -162,7 +163,8 @@ class ResultsWriter:
         return 0
 
     def finish(self, status: str, message: str = "", extra: Mapping[str, Any] | None = None) -> None:
-        """Record how the run ended ("converged", "unconverged", "failed") in summary.json."""
+        """Record how the run ended ("converged", "unconverged", "interrupted", "failed") in
+        summary.json."""
         self.status = status
         self.message = message
         if extra:

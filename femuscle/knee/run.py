@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from femuscle.case import KneeCase
-from femuscle.errors import ConvergenceError, failure_message
+from femuscle.errors import ConvergenceError, failure_message, interrupt_cause
 
 
 def _set_threads(n: int | None) -> None:
@@ -53,7 +53,8 @@ def run_knee(case: KneeCase, case_path: str, out: str, resume: bool = False, for
         raise
     except BaseException as exc:
         extra = outputs.summary() if outputs.states else {}
-        writer.finish("failed", failure_message(exc), extra)
+        extra["solver_timings"] = dict(solver.timings)
+        writer.finish("interrupted" if interrupt_cause(exc) is not None else "failed", failure_message(exc), extra)
         raise
     extra = outputs.summary()
     extra["solver_timings"] = dict(solver.timings)

@@ -12,8 +12,9 @@ Per increment t_n -> t_{n+1}:
    ||R_f|| <= rtol * R_ref (R_ref = max of the first residual, the reaction/external force norm),
    |du . R| <= etol * |du_0 . R_0| (energy), ||du|| <= dtol * ||u - u_n|| (displacement); or
    ||R_f|| <= atol.
-   When a force term updates its multipliers at convergence (augmented Lagrangian contact),
-   Newton continues from there with a fresh budget of ``max_iter`` iterations.
+   When a force term updates its multipliers at convergence (augmented Lagrangian contact; one
+   term or all that ask, setting ``al_update``), Newton continues from there with a fresh budget
+   of ``max_iter`` iterations.
 4. **Failure** (J <= 0 that the line search cannot avoid, a residual that grows by ``div_factor``,
    NaN, or ``max_iter`` iterations since the last multiplier update): the increment is halved and retried from u_n, up to
    ``max_cutbacks`` times in a row; then :class:`ConvergenceError` carries the last converged
@@ -40,7 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from femuscle.errors import ConvergenceError, ParameterError
-from femuscle.fem.assembly import build_pattern, element_matvec, scatter_matrix, scatter_vector
+from femuscle.fem.assembly import GrowingPattern, build_pattern, element_matvec, scatter_matrix, scatter_vector
 from femuscle.solve.linear import LinearSolverError, make_solver
 from femuscle.solve.problem import Problem, Step
 
@@ -91,6 +92,9 @@ class SolverSettings:
     relax_holds: int = 30
     linear_solver: str = "auto"
     progress: bool = True
+    #: at a converged state, "first": the first force term (in order) whose AL multipliers need
+    #: an update updates, one term per Newton solve; "all": every such term updates at once
+    al_update: str = "first"
 
     def __post_init__(self) -> None:
         if self.atol < 0:
@@ -103,6 +107,8 @@ class SolverSettings:
         if self.stabilise_about not in ("predictor", "last"):
             raise ParameterError(f"solver setting stabilise_about must be 'predictor' or 'last', got "
                                  f"{self.stabilise_about!r}")
+        if self.al_update not in ("first", "all"):
+            raise ParameterError(f"solver setting al_update must be 'first' or 'all', got {self.al_update!r}")
         if self.relax_holds < 0:
             raise ParameterError(f"solver setting relax_holds must be >= 0, got {self.relax_holds}")
         if self.stabilise_after < 0:
@@ -150,6 +156,7 @@ class NewtonSolver:
         self.linear = make_solver(self.settings.linear_solver)
         self.pattern = build_pattern(self.model.mesh.cells, self.model.n_nodes, problem.fixed_dofs,
                                      upper=self.linear.upper)
+        self._grown = GrowingPattern(self.pattern)
         self.free = np.flatnonzero(self.pattern.free_index >= 0)
         self._data = np.zeros(self.pattern.nnz)
         self._fint = np.zeros(self.model.n_dofs)
@@ -162,9 +169,10 @@ class NewtonSolver:
         #: (positive, negative) eigenvalue counts of the last factorised tangent (PARDISO only)
         self.tangent_inertia: tuple[int, int] | None = None
         #: seconds and counts; n_iterations counts every Newton iteration, also those of increments
-        #: that were cut back; n_factorize also the inertia correction's shifted factorisations
+        #: that were cut back; n_factorize also the inertia correction's shifted factorisations;
+        #: n_analysis the linear solver's symbolic analyses (PARDISO; one per sparsity pattern)
         self.timings = {"assembly": 0.0, "factorize": 0.0, "solve": 0.0, "n_assembly": 0, "n_factorize": 0,
-                        "n_iterations": 0}
+                        "n_iterations": 0, "n_analysis": 0}
         self.results: list[StepResult] = []
         self._stab = None
         self._stab_on = False
@@ -216,15 +224,17 @@ class NewtonSolver:
         return R, data, Kterm, energy, float(minj.min())
 
     def _matrix(self, data: np.ndarray, Kterm) -> sp.csr_matrix:
-        A = self.pattern.matrix(data)
-        if Kterm is not None:
-            f = self.free
-            Kf = sp.csr_matrix(Kterm)[f][:, f]
-            if self.pattern.upper:
-                Kf = sp.triu(Kf)
-            A = (A + Kf).tocsr()
-            A.sort_indices()
-        return A
+        """The free-dof tangent: element part plus the force terms' part, on a pattern that only
+        grows (:class:`GrowingPattern`: the linear solver's analysis is reused while contact
+        pairs come and go)."""
+        if Kterm is None:
+            return self._grown.matrix(data, None)
+        f = self.free
+        Kf = sp.csr_matrix(Kterm)[f][:, f]
+        if self.pattern.upper:
+            Kf = sp.triu(Kf, format="csr")
+        Kf.sum_duplicates()  # canonical: sorted, each entry once
+        return self._grown.matrix(data, Kf)
 
     def _solve(self, data, Kterm, rhs_f: np.ndarray, correct_inertia: bool = False) -> np.ndarray:
         """Solve K du = rhs on the free dofs. ``correct_inertia`` (setting ``inertia_correction``,
@@ -264,6 +274,7 @@ class NewtonSolver:
         self.timings["factorize"] += t1 - t0
         self.timings["solve"] += t2 - t1
         self.timings["n_factorize"] += 1
+        self.timings["n_analysis"] = int(getattr(self.linear, "n_analysis", 0))
         if not np.all(np.isfinite(x)):
             raise _Increment("linear solve returned non-finite values (singular tangent)")
         return x
@@ -372,8 +383,15 @@ class NewtonSolver:
                 conv_d = du_norm <= s.dtol * max(inc_norm, 1e-300)
                 if (conv_r and conv_e and conv_d) or r_norm <= atol:
                     x = self.model.mesh.nodes + u.reshape(-1, 3)
-                    upd = next((term for term in pb.terms if term.augment(x, t1)), None)
-                    if upd is not None:
+                    # the terms that updated their multipliers at this converged state: the
+                    # first that asks for it ("first"), or every one that does ("all")
+                    upd = []
+                    for term in pb.terms:
+                        if term.augment(x, t1):
+                            upd.append(term)
+                            if s.al_update == "first":
+                                break
+                    if upd:
                         R, data, Kt, en, jmin = self._evaluate(u, t1, act, True)
                         r_norm = float(np.linalg.norm(R[free]))
                         r_ref = max(r_ref, r_norm)
@@ -381,7 +399,7 @@ class NewtonSolver:
                         last_du = None
                         # each multiplier update starts a new equilibrium solve with its own
                         # iteration budget (the terms bound the number of updates per increment)
-                        why = getattr(upd, "last_update", "")
+                        why = "; ".join(getattr(t_, "last_update", "") for t_ in upd)
                         self.log(f"    contact multipliers updated after {it - it_pass} iterations: |R| {r_norm:.3e} N"
                                  + (f" ({why})" if why else ""))
                         it_pass = it
