@@ -111,6 +111,19 @@ def _pattern_from_graph(g_ptr, g_idx, free_index, n_free, upper):
     return indptr, indices
 
 
+@nb.njit(cache=True, inline="always")
+def _find(indices, lo, hi, c):
+    """Position of column c in the sorted slice indices[lo:hi] (binary search), or -1."""
+    end = hi
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if indices[mid] < c:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo if lo < end and indices[lo] == c else -1
+
+
 @nb.njit(cache=True)
 def _positions(edofs, free_index, indptr, indices, upper):
     n_el = edofs.shape[0]
@@ -126,15 +139,7 @@ def _positions(edofs, free_index, indptr, indices, upper):
                 c = free_index[edofs[e, b]]
                 if c < 0 or (upper and c < r):
                     continue
-                lo = lo0
-                hi = hi0
-                while lo < hi:
-                    mid = (lo + hi) // 2
-                    if indices[mid] < c:
-                        lo = mid + 1
-                    else:
-                        hi = mid
-                pos[e, a, b] = lo
+                pos[e, a, b] = _find(indices, lo0, hi0, c)
     return pos
 
 
@@ -181,19 +186,8 @@ def _locate(indptr, indices, sub_ptr, sub_idx, out):
         lo0 = indptr[r]
         hi0 = indptr[r + 1]
         for k in range(sub_ptr[r], sub_ptr[r + 1]):
-            c = sub_idx[k]
-            lo = lo0
-            hi = hi0
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if indices[mid] < c:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            if lo < hi0 and indices[lo] == c:
-                out[k] = lo
-            else:
-                out[k] = -1
+            out[k] = _find(indices, lo0, hi0, sub_idx[k])
+            if out[k] < 0:
                 missing += 1
     return missing
 
