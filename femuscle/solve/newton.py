@@ -513,6 +513,7 @@ class NewtonSolver:
         e_tol = 1e-10 * abs(e0) + 1e-14
         armijo = s.ls_energy and s0 < 0.0
         uphill = False  # some trial was valid but raised the energy
+        rises: list[tuple[float, float]] = []  # (eta, E(eta) - E(0)) of the trials that did
         # trials that fail the energy test keep halving, up to twice ls_max in all
         for k in range(2 * s.ls_max + 1 if armijo else s.ls_max + 1):
             u_try = u.copy()
@@ -524,6 +525,7 @@ class NewtonSolver:
                 continue
             if armijo and en > e0 + 1e-4 * eta * s0 + e_tol:
                 last_valid, uphill = False, True
+                rises.append((eta, en - e0))
                 eta *= 0.5
                 continue
             best_eta, last_valid = eta, True
@@ -549,7 +551,12 @@ class NewtonSolver:
             if uphill:
                 # accepting such a step throws the iterate uphill (the residual jumps); a
                 # cut-back is the better way on
-                raise _Increment(f"no line-search trial lowers the energy (down to eta = {2.0 * eta:.1e})")
+                # the energy changes of the trials say why: rises that shrink with eta like
+                # eta^2 mean a step too long for the curvature, rises that do not shrink a
+                # jump (a non-smooth energy) along the step
+                tail = ", ".join(f"{e:.1e}: {d:+.2e}" for e, d in rises[-3:])
+                raise _Increment(f"no line-search trial lowers the energy (down to eta = {2.0 * eta:.1e}; "
+                                 f"du.R = {s0:.3e} J, E(eta) - E(0) at eta {tail} J)")
             raise _Increment("every line-search trial inverts an element (J <= 0)")
         if not last_valid:  # the arrays were overwritten by a rejected trial: rebuild them
             u_try = u.copy()
