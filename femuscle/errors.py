@@ -83,3 +83,11 @@ def failure_message(exc: BaseException) -> str:
     when there is one (however wrapped), else the exception itself ("Type: text")."""
     cause = interrupt_cause(exc) or exc
     return f"{type(cause).__name__}: {cause}"
+
+
+def run_ending(exc: BaseException) -> tuple[str, str]:
+    """summary.json's (status, message) for a run that ended by ``exc``: "unconverged" for a
+    ConvergenceError, "interrupted" for Ctrl-C / SIGTERM (however wrapped), else "failed"."""
+    if isinstance(exc, ConvergenceError):
+        return "unconverged", str(exc)
+    return ("interrupted" if interrupt_cause(exc) is not None else "failed"), failure_message(exc)

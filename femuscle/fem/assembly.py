@@ -229,6 +229,8 @@ class GrowingPattern:
         """The element matrix (``data`` on the base pattern) plus ``extra`` (free dofs, the
         stored triangle, canonical CSR), on the grown pattern."""
         if extra is None or extra.nnz == 0:
+            if self.n_grown == 0:
+                return self.base.matrix(data)  # nothing added yet: no copy
             out = np.zeros(self.nnz)
         else:
             pos = np.empty(extra.nnz, dtype=np.int64)

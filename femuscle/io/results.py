@@ -147,15 +147,12 @@ class ResultsWriter:
         """Call ``run()`` (the solve) and record in summary.json how it ended: "converged",
         "unconverged" (ConvergenceError, re-raised), "interrupted" (Ctrl-C or SIGTERM, however
         wrapped; re-raised) or "failed" (anything else, re-raised)."""
-        from femuscle.errors import ConvergenceError, failure_message, interrupt_cause
+        from femuscle.errors import run_ending
 
         try:
             run()
-        except ConvergenceError as exc:
-            self.finish("unconverged", str(exc))
-            raise
         except BaseException as exc:
-            self.finish("interrupted" if interrupt_cause(exc) is not None else "failed", failure_message(exc))
+            self.finish(*run_ending(exc))
             raise
         self.finish("converged")
         if not quiet:

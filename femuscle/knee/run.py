@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from femuscle.case import KneeCase
-from femuscle.errors import ConvergenceError, failure_message, interrupt_cause
+from femuscle.errors import run_ending
 
 
 def _set_threads(n: int | None) -> None:
@@ -46,15 +46,10 @@ def run_knee(case: KneeCase, case_path: str, out: str, resume: bool = False, for
     solver = NewtonSolver(kp.problem, settings, callbacks=[outputs])
     try:
         solver.solve(kp.steps, start=start)
-    except ConvergenceError as exc:
-        extra = outputs.summary() if outputs.states else {}
-        extra["solver_timings"] = dict(solver.timings)
-        writer.finish("unconverged", str(exc), extra)
-        raise
     except BaseException as exc:
         extra = outputs.summary() if outputs.states else {}
         extra["solver_timings"] = dict(solver.timings)
-        writer.finish("interrupted" if interrupt_cause(exc) is not None else "failed", failure_message(exc), extra)
+        writer.finish(*run_ending(exc), extra)
         raise
     extra = outputs.summary()
     extra["solver_timings"] = dict(solver.timings)
