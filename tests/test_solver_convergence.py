@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.sparse as sp
 import pytest
 
 from femuscle.errors import ConvergenceError, ParameterError
@@ -159,3 +160,66 @@ def test_pardiso_analysis_runs_once_per_pattern():
     s.solve([Step(1.0, dt=0.25)])
     assert s.timings["n_factorize"] > 4
     assert s.linear.n_analysis == 1
+
+
+class _Wall:
+    """A solver term: a load F(t) = F t in +x on ``nodes`` and a one-sided penalty wall at
+    x = X + d, e = sum(-F t (x - X) + k/2 <x - X - d>^2) (J). Out of contact its tangent is zero,
+    so a Newton step computed in front of the wall runs through it."""
+
+    def __init__(self, mesh, nodes, F: float, d: float, k: float):
+        self.nodes, self.X, self.n = nodes, mesh.nodes[nodes, 0].copy(), mesh.n_nodes
+        self.F, self.d, self.k = F, d, k
+
+    def evaluate(self, x, time):
+        g = x[self.nodes, 0] - self.X - self.d
+        pen = np.maximum(g, 0.0)
+        e = float(np.sum(-self.F * time * (x[self.nodes, 0] - self.X) + 0.5 * self.k * pen**2))
+        r = np.zeros(3 * self.n)
+        r[3 * self.nodes] = -self.F * time + self.k * pen
+        kd = np.zeros(3 * self.n)
+        kd[3 * self.nodes] = self.k * (g > 0.0)
+        return e, r, sp.diags(kd)
+
+    def begin_step(self, x, time):
+        pass
+
+    def augment(self, x, time):
+        return False
+
+    def commit(self, x, time):
+        pass
+
+    def point_data(self, x):
+        return {}
+
+    def step_summary(self):
+        return {}
+
+
+@pytest.mark.parametrize("retries", [0, 3])
+def test_a_step_with_no_descent_is_retried_with_a_shifted_tangent(retries):
+    """shift_retries: a slender column pushed sideways towards a wall 10 nm away. The tangent
+    does not see the wall, so Newton's first step (~0.7 mm) runs 10^5 times its distance through
+    it and every line-search trial raises the energy; a cut-back does not help either (the step
+    shrinks only with the load). Retried with K + delta |diag K| (delta 1e-3, 1e-2, ...) the step
+    shrinks along the column's soft bending mode, and the solve ends pressed against the wall:
+    x = X + d + F / k exactly."""
+    H = 0.01
+    mesh = box_mesh(1, 1, 8, (H, H, 8 * H))
+    model = Model(mesh, {"soft": NeoHookean(mu=1000.0, bulk_modulus=50e3)}, "soft")
+    top = mesh.node_sets["zmax"]
+    F, d, k = 1e-5, 1e-8, 1e4
+    pb = Problem(model, dirichlet=[Dirichlet("zmin", "xyz", 0.0)], activation=0.0, terms=[_Wall(mesh, top, F, d, k)])
+    msgs: list[str] = []
+    settings = SolverSettings(progress=False, inertia_correction=True, ls_energy=True, shift_retries=retries)
+    solver = NewtonSolver(pb, settings, log=msgs.append)
+    if retries == 0:
+        with pytest.raises(ConvergenceError, match="no line-search trial lowers the energy"):
+            solver.solve([Step(1.0, dt=1.0)])
+        assert sum("cut back" in m for m in msgs) == settings.max_cutbacks
+        return
+    res = solver.solve([Step(1.0, dt=1.0)])[-1]
+    assert not any("cut back" in m for m in msgs)
+    assert any("the step again with the tangent shifted by 1e-03" in m for m in msgs)
+    np.testing.assert_allclose(res.u[top, 0], d + F / k, rtol=1e-6)

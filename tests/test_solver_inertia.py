@@ -173,9 +173,11 @@ def test_inertia_shift_is_the_smallest_decade_that_removes_the_negative_eigenval
     assert solver.timings["n_factorize"] - before == 1 + round(np.log10(cold / 1e-6)) + 1
 
 
-def test_inertia_shift_search_starts_a_decade_below_the_last_shift_that_worked():
+@pytest.mark.parametrize("skip", [False, True])
+def test_inertia_shift_search_starts_a_decade_below_the_last_shift_that_worked(skip):
     solver = NewtonSolver(_stretch_problem(), SolverSettings(progress=False, linear_solver="pardiso",
-                                                             inertia_correction=True))
+                                                             inertia_correction=True,
+                                                             inertia_skip_unshifted=skip))
     n = solver.free.size
     counts, shifts = [], []
     for b in (1.5, 1.5, 1.05, 1.0005, 3.0):  # needed shifts > 0.5, 0.5, 0.05, 5e-4, 2
@@ -192,4 +194,28 @@ def test_inertia_shift_search_starts_a_decade_below_the_last_shift_that_worked()
     # from 0.1: works (2, the cold search's own 0.1); from 0.01: works, though 1e-3 would do
     # (the shift needed fell by more than a decade); from 1e-3: ... 10 (6)
     assert shifts == pytest.approx([1.0, 1.0, 0.1, 0.01, 10.0])
-    assert counts == [8, 3, 2, 2, 6]
+    # inertia_skip_unshifted: from the third corrected solve in a row the unshifted tangent is not
+    # factorised (the same shifts, one factorisation fewer each)
+    assert counts == ([8, 3, 1, 1, 5] if skip else [8, 3, 2, 2, 6])
+
+
+def test_skipping_the_unshifted_factorisation_saves_factorisations_and_reports_the_inertia():
+    """inertia_skip_unshifted: after a corrected iteration the next one factorises the shifted
+    tangent only; the walk ends in the same well with fewer factorisations, and the converged
+    state's inertia (a stable minimum: no negative eigenvalue) is still reported."""
+    steps = [Step(1.0, dt=1.0)]
+    runs = {}
+    for skip in (False, True):
+        pb, well = _hill_problem()
+        solver = NewtonSolver(pb, SolverSettings(progress=False, linear_solver="pardiso", inertia_correction=True,
+                                                 ls_energy=True, inertia_skip_unshifted=skip))
+        logged: list[str] = []
+        solver.log = logged.append
+        res = solver.solve(steps)[-1]
+        runs[skip] = (res, solver.timings, logged, well.q(pb.model.mesh.nodes + res.u))
+    (r0, t0, log0, q0), (r1, t1, log1, q1) = runs[False], runs[True]
+    assert np.all(q0 > 0.9) and np.all(q1 > 0.9)
+    assert r1.inertia is not None and r1.inertia[1] == 0
+    np.testing.assert_allclose(r1.u, r0.u, rtol=0.0, atol=1e-6 * np.abs(r0.u).max())
+    assert not any("neg.eig ?" in m for m in log0) and any("neg.eig ?" in m for m in log1)
+    assert t1["n_factorize"] / t1["n_iterations"] < t0["n_factorize"] / t0["n_iterations"]

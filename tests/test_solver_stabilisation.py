@@ -187,8 +187,8 @@ class _WildPredictor(NewtonSolver):
         self._wild = True
         return super()._increment(u_n, t_n, t1, hold_dt)
 
-    def _solve(self, data, Kterm, rhs_f, correct_inertia=False):
-        x = super()._solve(data, Kterm, rhs_f, correct_inertia)
+    def _solve(self, data, Kterm, rhs_f, correct_inertia=False, **kw):
+        x = super()._solve(data, Kterm, rhs_f, correct_inertia, **kw)
         if getattr(self, "_wild", False):
             self._wild = False
             return 1e4 * x

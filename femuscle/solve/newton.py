@@ -15,8 +15,9 @@ Per increment t_n -> t_{n+1}:
    When a force term updates its multipliers at convergence (augmented Lagrangian contact; one
    term or all that ask, setting ``al_update``), Newton continues from there with a fresh budget
    of ``max_iter`` iterations.
-4. **Failure** (J <= 0 that the line search cannot avoid, a residual that grows by ``div_factor``,
-   NaN, or ``max_iter`` iterations since the last multiplier update): the increment is halved and retried from u_n, up to
+4. **Failure** (a step along which every line-search trial inverts an element or, with
+   ``ls_energy``, raises the energy, also after ``shift_retries`` retries with a growing diagonal
+   shift of the tangent; a residual that grows by ``div_factor``; NaN; or ``max_iter`` iterations since the last multiplier update): the increment is halved and retried from u_n, up to
    ``max_cutbacks`` times in a row; then :class:`ConvergenceError` carries the last converged
    state. An increment that converged in at most ``opt_iter`` iterations lets the next grow by
    ``growth``.
@@ -69,6 +70,16 @@ class SolverSettings:
     #: (tests/test_solver_inertia.py, docs/knee.md)
     inertia_correction: bool = False
     inertia_delta0: float = 1e-6
+    #: after two iterations in a row whose tangent needed a shift, start from the shift one
+    #: decade below the last without factorising the unshifted tangent first (one factorisation
+    #: fewer per corrected iteration; the unshifted tangent is tried again once the shift is
+    #: down to inertia_delta0); see NewtonSolver._solve
+    inertia_skip_unshifted: bool = True
+    #: when no line-search trial along a step is admissible, the step is computed again with the
+    #: tangent shifted by 10x the last shift (at least 1e-3 |diag K|), growing x10, up to this
+    #: many times before the increment is cut back (0: cut back at once); see
+    #: NewtonSolver._increment
+    shift_retries: int = 3
     max_cutbacks: int = 8
     opt_iter: int = 6
     growth: float = 1.5
@@ -113,6 +124,8 @@ class SolverSettings:
             raise ParameterError(f"solver setting relax_holds must be >= 0, got {self.relax_holds}")
         if self.stabilise_after < 0:
             raise ParameterError(f"solver setting stabilise_after must be >= 0, got {self.stabilise_after}")
+        if self.shift_retries < 0:
+            raise ParameterError(f"solver setting shift_retries must be >= 0, got {self.shift_retries}")
         if self.max_iter < 1 or self.max_cutbacks < 0:
             raise ParameterError("solver settings: max_iter >= 1 and max_cutbacks >= 0 required")
 
@@ -143,6 +156,11 @@ class _Increment(Exception):
     """Internal: an increment failed (reason in args[0])."""
 
 
+class _NoDescent(_Increment):
+    """Internal: no line-search trial along the step was admissible (every one raised the
+    energy or inverted an element)."""
+
+
 class NewtonSolver:
     """Solves a :class:`Problem` over a list of :class:`Step` objects."""
 
@@ -166,6 +184,7 @@ class NewtonSolver:
         #: the shift that made the most recent corrected tangent positive definite: the next
         #: correction's search starts one decade below it (warm start, IPOPT's rule)
         self._delta_found: float | None = None
+        self._corrected_run = 0  # how many solves in a row used a shifted tangent
         #: (positive, negative) eigenvalue counts of the last factorised tangent (PARDISO only)
         self.tangent_inertia: tuple[int, int] | None = None
         #: seconds and counts; n_iterations counts every Newton iteration, also those of increments
@@ -236,36 +255,54 @@ class NewtonSolver:
         Kf.sum_duplicates()  # canonical: sorted, each entry once
         return self._grown.matrix(data, Kf)
 
-    def _solve(self, data, Kterm, rhs_f: np.ndarray, correct_inertia: bool = False) -> np.ndarray:
+    def _solve(self, data, Kterm, rhs_f: np.ndarray, correct_inertia: bool = False,
+               min_shift: float | None = None) -> np.ndarray:
         """Solve K du = rhs on the free dofs. ``correct_inertia`` (setting ``inertia_correction``,
         PARDISO only): when the factorised tangent has negative eigenvalues, K + delta |diag K|
         is factorised instead, delta growing x10 from :meth:`_first_shift` until the inertia is
         positive (IPOPT's inertia correction, Wachter & Biegler 2006): the step is then a descent
         direction of the energy, so Newton heads for a stable equilibrium instead of a saddle;
-        where K is positive definite (near a stable solution) the step is Newton's own."""
+        where K is positive definite (near a stable solution) the step is Newton's own.
+        ``min_shift``: K + delta |diag K| with delta >= min_shift whatever K's inertia (the
+        retry of a step along which the line search found no descent), growing x10 while the
+        inertia (when known) is not positive."""
         A = self._matrix(data, Kterm)
         t0 = _time.perf_counter()
+        # skip the unshifted factorisation where the tangent has been indefinite for the last two
+        # solves (one corrected iteration, e.g. at the predicted state of an increment, is
+        # often followed by a positive definite tangent and Newton's own quadratic steps)
+        forced = min_shift is not None
+        skip = forced or (correct_inertia and self.settings.inertia_skip_unshifted and self._corrected_run >= 2
+                          and self._delta_found is not None and self._delta_found > self.settings.inertia_delta0)
         try:
-            self.linear.factorize(A)
-            inertia = getattr(self.linear, "inertia", None)
-            self.tangent_inertia = inertia  # of the tangent itself, before any shift
-            if correct_inertia and inertia is not None and inertia[1] > 0:
+            if skip:
+                inertia = None
+                self.tangent_inertia = None  # not known (the converged state's is computed at the end)
+            else:
+                self.linear.factorize(A)
+                self.timings["n_factorize"] += 1
+                inertia = getattr(self.linear, "inertia", None)
+                self.tangent_inertia = inertia  # of the tangent itself, before any shift
+            corrected_before, self._corrected_run = self._corrected_run, 0
+            if skip or (correct_inertia and inertia is not None and inertia[1] > 0):
                 # the shift goes onto A's own diagonal entries (same pattern: PARDISO's
                 # symbolic analysis is reused)
                 rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
                 pos = np.nonzero(A.indices == rows)[0]
                 d = np.abs(A.data[pos])
-                delta = self._first_shift()
+                delta = max(min_shift, self._first_shift()) if forced else self._first_shift()
                 while True:
                     Ash = A.copy()
                     Ash.data[pos] += delta * d
                     self.linear.factorize(Ash)
                     self.timings["n_factorize"] += 1
-                    if self.linear.inertia[1] == 0 or delta >= 1e3:
+                    shifted = getattr(self.linear, "inertia", None)
+                    if shifted is None or shifted[1] == 0 or delta >= 1e3:
                         break
                     delta *= 10.0
                 self.last_correction = delta
                 self._delta_found = delta
+                self._corrected_run = corrected_before + 1
         except LinearSolverError as exc:
             raise _Increment(str(exc)) from exc
         t1 = _time.perf_counter()
@@ -273,11 +310,26 @@ class NewtonSolver:
         t2 = _time.perf_counter()
         self.timings["factorize"] += t1 - t0
         self.timings["solve"] += t2 - t1
-        self.timings["n_factorize"] += 1
         self.timings["n_analysis"] = int(getattr(self.linear, "n_analysis", 0))
         if not np.all(np.isfinite(x)):
             raise _Increment("linear solve returned non-finite values (singular tangent)")
         return x
+
+    def _converged_inertia(self, data, Kterm) -> None:
+        """The tangent's inertia at a converged state when the last solve did not factorise the
+        unshifted tangent (``inertia_skip_unshifted``): the results report it (negative
+        eigenvalues = a saddle of the energy)."""
+        if self.tangent_inertia is not None or self._corrected_run == 0:
+            return
+        A = self._matrix(data, Kterm)
+        t0 = _time.perf_counter()
+        try:
+            self.linear.factorize(A)
+        except LinearSolverError:
+            return  # a singular tangent at the solution: the inertia stays unknown
+        self.timings["factorize"] += _time.perf_counter() - t0
+        self.timings["n_factorize"] += 1
+        self.tangent_inertia = getattr(self.linear, "inertia", None)
 
     def _first_shift(self) -> float:
         """The first shift the inertia correction tries: ``inertia_delta0``, or one decade below
@@ -404,8 +456,10 @@ class NewtonSolver:
                                  + (f" ({why})" if why else ""))
                         it_pass = it
                         continue
+                    self._converged_inertia(data, Kt)
                     return u, it, history, act
             elif r_norm <= atol:
+                self._converged_inertia(data, Kt)
                 return u, it, history, act
             if it - it_pass >= s.max_iter:
                 raise _Increment(f"no convergence in {s.max_iter} iterations (residual {r_norm:.3e} N)")
@@ -418,9 +472,32 @@ class NewtonSolver:
             full_norm = float(np.linalg.norm(du_f))
             inertia = self.tangent_inertia
             neg = f"  neg.eig {inertia[1]}" if inertia is not None and inertia[1] > 0 else ""
+            if inertia is None and self.last_correction is not None:
+                neg = "  neg.eig ?"  # the unshifted tangent was not factorised
             if self.last_correction is not None:
                 neg += f" (corrected, delta {self.last_correction:.0e})"
-            u, R, data, Kt, jmin, du_f, en = self._line_search(u, du_f, R, t1, act, en)
+            retry, base = 0, max(self.last_correction or 0.0, 1e-4)
+            while True:
+                try:
+                    u, R, data, Kt, jmin, du_f, en = self._line_search(u, du_f, R, t1, act, en)
+                    break
+                except _NoDescent as exc:
+                    if retry >= s.shift_retries:
+                        raise
+                    # a step that goes nowhere downhill: typically a nearly singular (barely
+                    # shifted) tangent throws a few nodes far along a soft mode; a larger shift
+                    # gives a shorter step closer to the steepest descent, which a smooth energy
+                    # always lowers -- cheaper than a cut-back, which throws away the increment's
+                    # iterations (docs/knee.md "The snap")
+                    retry += 1
+                    shift = base * 10.0 ** retry
+                    self.log(f"    {exc}: the step again with the tangent shifted by {shift:.0e} |diag K|")
+                    # the trials overwrote the tangent's arrays: evaluate them again at u
+                    R, data, Kt, en, jmin = self._evaluate(u, t1, act, True)
+                    self.last_correction = None
+                    du_f = self._solve(data, Kt, -R[free], correct_inertia=s.inertia_correction, min_shift=shift)
+                    full_norm = float(np.linalg.norm(du_f))
+                    neg = f"  (retry {retry}, delta {self.last_correction:.0e})"
             last_du = du_f
             r_norm = float(np.linalg.norm(R[free]))
             history.append(r_norm)
@@ -555,9 +632,9 @@ class NewtonSolver:
                 # eta^2 mean a step too long for the curvature, rises that do not shrink a
                 # jump (a non-smooth energy) along the step
                 tail = ", ".join(f"{e:.1e}: {d:+.2e}" for e, d in rises[-3:])
-                raise _Increment(f"no line-search trial lowers the energy (down to eta = {2.0 * eta:.1e}; "
+                raise _NoDescent(f"no line-search trial lowers the energy (down to eta = {2.0 * eta:.1e}; "
                                  f"du.R = {s0:.3e} J, E(eta) - E(0) at eta {tail} J)")
-            raise _Increment("every line-search trial inverts an element (J <= 0)")
+            raise _NoDescent("every line-search trial inverts an element (J <= 0)")
         if not last_valid:  # the arrays were overwritten by a rejected trial: rebuild them
             u_try = u.copy()
             u_try[free] += best_eta * du_f
