@@ -476,28 +476,10 @@ class NewtonSolver:
                 neg = "  neg.eig ?"  # the unshifted tangent was not factorised
             if self.last_correction is not None:
                 neg += f" (corrected, delta {self.last_correction:.0e})"
-            retry, base = 0, max(self.last_correction or 0.0, 1e-4)
-            while True:
-                try:
-                    u, R, data, Kt, jmin, du_f, en = self._line_search(u, du_f, R, t1, act, en)
-                    break
-                except _NoDescent as exc:
-                    if retry >= s.shift_retries:
-                        raise
-                    # a step that goes nowhere downhill: typically a nearly singular (barely
-                    # shifted) tangent throws a few nodes far along a soft mode; a larger shift
-                    # gives a shorter step closer to the steepest descent, which a smooth energy
-                    # always lowers -- cheaper than a cut-back, which throws away the increment's
-                    # iterations (docs/knee.md "The snap")
-                    retry += 1
-                    shift = base * 10.0 ** retry
-                    self.log(f"    {exc}: the step again with the tangent shifted by {shift:.0e} |diag K|")
-                    # the trials overwrote the tangent's arrays: evaluate them again at u
-                    R, data, Kt, en, jmin = self._evaluate(u, t1, act, True)
-                    self.last_correction = None
-                    du_f = self._solve(data, Kt, -R[free], correct_inertia=s.inertia_correction, min_shift=shift)
-                    full_norm = float(np.linalg.norm(du_f))
-                    neg = f"  (retry {retry}, delta {self.last_correction:.0e})"
+            state, retried = self._descend(u, du_f, R, t1, act, en)
+            if retried is not None:
+                full_norm, neg = retried
+            u, R, data, Kt, jmin, du_f, en = state
             last_du = du_f
             r_norm = float(np.linalg.norm(R[free]))
             history.append(r_norm)
@@ -505,6 +487,34 @@ class NewtonSolver:
             # eta: the line-search factor (the step taken over Newton's full step)
             self.log(f"    iter {it:2d}  |R| {r_norm:.3e} N  |du| {du_norm:.3e} m  "
                      f"eta {du_norm / full_norm if full_norm > 0.0 else 1.0:.3g}  minJ {jmin:.4f}{neg}")
+
+    def _descend(self, u, du_f, R, t, act, en: float):
+        """The line search along du_f; when no trial is admissible, the step is computed again
+        with the tangent shifted by a growing delta (setting ``shift_retries``) before the
+        increment fails. Returns the accepted state of :meth:`_line_search` and, for a retried
+        step, (its full norm, a note for the iteration log), else None."""
+        s = self.settings
+        retry, base = 0, max(self.last_correction or 0.0, 1e-4)
+        retried = None
+        while True:
+            try:
+                return self._line_search(u, du_f, R, t, act, en), retried
+            except _NoDescent as exc:
+                if retry >= s.shift_retries:
+                    raise
+                # a step that goes nowhere downhill: typically a nearly singular (barely
+                # shifted) tangent throws a few nodes far along a soft mode; a larger shift
+                # gives a shorter step closer to the steepest descent, which a smooth energy
+                # always lowers -- cheaper than a cut-back, which throws away the increment's
+                # iterations (docs/knee.md "Fewer factorisations per corrected iteration")
+                retry += 1
+                shift = base * 10.0 ** retry
+                self.log(f"    {exc}: the step again with the tangent shifted by {shift:.0e} |diag K|")
+                # the trials overwrote the tangent's arrays: evaluate them again at u
+                R, data, Kt, en, _ = self._evaluate(u, t, act, True)
+                self.last_correction = None
+                du_f = self._solve(data, Kt, -R[self.free], correct_inertia=s.inertia_correction, min_shift=shift)
+                retried = (float(np.linalg.norm(du_f)), f"  (retry {retry}, delta {self.last_correction:.0e})")
 
     def _stabiliser(self, zeta: float):
         """The damping term (built once: its weights follow the reference mesh) set to zeta."""
