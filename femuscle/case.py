@@ -184,8 +184,7 @@ SOLVER_KEYS = {"rtol": float, "etol": float, "dtol": float, "atol": float, "max_
                "predictor": bool, "linear_solver": str, "stabilisation": float,
                "stabilise_after": int, "stabilise_about": str, "relax_at_step_end": bool,
                "relax_holds": int, "ls_energy": bool, "inertia_correction": bool,
-               "inertia_delta0": float, "al_update": str,
-               "inertia_skip_unshifted": bool,
+               "inertia_delta0": float, "al_update": str, "inertia_skip_unshifted": bool,
                "shift_retries": int}
 
 

@@ -58,7 +58,27 @@ def cook_load(mesh: HexMesh, total: float = 1.0) -> np.ndarray:
     return f
 
 
-class WellTerm:
+class StatelessTerm:
+    """Base of the test solver terms: the ForceTerm hooks of a term without state (no search, no
+    multipliers, no output); subclasses supply ``evaluate``."""
+
+    def begin_step(self, x, time):
+        pass
+
+    def augment(self, x, time):
+        return False
+
+    def commit(self, x, time):
+        pass
+
+    def point_data(self, x):
+        return {}
+
+    def step_summary(self):
+        return {}
+
+
+class WellTerm(StatelessTerm):
     """A solver term (the contact terms' interface): a double-well potential on the x motion of
     ``nodes``, e = A (q^4/4 - q^2/2) - load(t) B q per node with q = (x - X)/S + q0; wells at
     q = +-1, hilltop at q = 0. A, B in J, S in m."""
@@ -82,18 +102,3 @@ class WellTerm:
         kd = np.zeros(3 * self.n)
         kd[3 * self.nodes] = self.A * (3 * q**2 - 1) / self.S**2
         return e, r, sp.diags(kd)
-
-    def begin_step(self, x, time):
-        pass
-
-    def augment(self, x, time):
-        return False
-
-    def commit(self, x, time):
-        pass
-
-    def point_data(self, x):
-        return {}
-
-    def step_summary(self):
-        return {}

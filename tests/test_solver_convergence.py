@@ -15,7 +15,7 @@ from femuscle.model import Model
 from femuscle.solve.newton import NewtonSolver, SolverSettings, solve
 from femuscle.solve.problem import Dirichlet, Problem, Step
 
-from fem_helpers import distorted_box
+from fem_helpers import StatelessTerm, distorted_box
 
 
 def _rates(history):
@@ -162,7 +162,7 @@ def test_pardiso_analysis_runs_once_per_pattern():
     assert s.linear.n_analysis == 1
 
 
-class _Wall:
+class _Wall(StatelessTerm):
     """A solver term: a load F(t) = F t in +x on ``nodes`` and a one-sided penalty wall at
     x = X + d, e = sum(-F t (x - X) + k/2 <x - X - d>^2) (J). Out of contact its tangent is zero,
     so a Newton step computed in front of the wall runs through it."""
@@ -180,21 +180,6 @@ class _Wall:
         kd = np.zeros(3 * self.n)
         kd[3 * self.nodes] = self.k * (g > 0.0)
         return e, r, sp.diags(kd)
-
-    def begin_step(self, x, time):
-        pass
-
-    def augment(self, x, time):
-        return False
-
-    def commit(self, x, time):
-        pass
-
-    def point_data(self, x):
-        return {}
-
-    def step_summary(self):
-        return {}
 
 
 @pytest.mark.parametrize("retries", [0, 3])
