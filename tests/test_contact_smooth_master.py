@@ -272,6 +272,40 @@ def test_normals_refresh_after_convergence_and_bad_values():
             DeformableContact(a, b, bulk_modulus=K, smooth_master=True, **kw)
 
 
+def test_frames_refresh_when_their_curvatures_move_the_contact():
+    """A master bent into a shallow trough: its normals turn by less than the normal tolerance,
+    but the held (flat) curvatures put the contact by more than the AL tolerance off where the
+    current frames put it; augment then refreshes the frames (and only with an AL tolerance,
+    which is the measure), and the step summary reports the shift left."""
+    mesh, ea, eb = two_blocks()
+    a = QuadSurface.from_mesh(mesh, elements=ea, name="A")
+    b = QuadSurface.from_mesh(mesh, elements=eb, name="B")
+    x0 = mesh.nodes.copy()
+    xb = x0.copy()
+    xm = xb[b.nodes, 0].mean()
+    xb[b.nodes, 2] += 12.5 * (xb[b.nodes, 0] - xm) ** 2  # curvature 25 1/m, 0.2 mm at B's sides
+
+    def term_(tol):
+        # al_max_iter 0: no multiplier update, so only the frames can ask for another solve
+        t = DeformableContact(a, b, two_pass=False, bulk_modulus=K, shear_modulus=MU, smooth_master=True,
+                              normal_tolerance=0.5, al_tolerance=tol, al_max_iter=0)
+        t.begin_step(x0, 0.0)
+        return t
+
+    held = term_(None)
+    assert held.augment(xb, 0.0) is False  # the normals alone: turned by ~0.1 rad < 0.5
+    held.evaluate(xb, 0.0)
+    shift = held.step_summary()["max_frame_shift"]
+    assert shift > 1e-5, shift
+    fresh = term_(1e-5)
+    assert fresh.augment(xb, 0.0) is True and "moved the contact" in fresh.last_update
+    assert fresh.augment(xb, 0.0) is False  # the frames are now those of xb
+    fresh.evaluate(xb, 0.0)
+    assert fresh.step_summary()["max_frame_shift"] < 1e-3 * shift
+    # a shift below the tolerance leaves the frames held
+    assert term_(10.0 * shift).augment(xb, 0.0) is False
+
+
 def _stacked_blocks():
     a = box_mesh(3, 3, 3, (L, L, L))
     b = box_mesh(2, 2, 2, (0.8 * L, 0.8 * L, L), origin=(0.1 * L, 0.1 * L, L))

@@ -577,14 +577,36 @@ class DeformableContact(_ContactTerm):
         for se in self._searches:
             se.update(x)
 
+    def _frame_shift(self, x: np.ndarray, time: float, new) -> float:
+        """How far (m) the frames ``new`` would move the contact of the held frames: the largest
+        change over the slaves of max(lam / eps - g, 0) (the penetration of a node without a
+        multiplier; 0 for a node out of contact with both)."""
+        held = self._frames
+        g_held = self._gaps(x, time)
+        self._frames = new
+        try:
+            g_new = self._gaps(x, time)
+        finally:
+            self._frames = held
+        out = 0.0
+        for ps, (ga, va), (gb, vb) in zip(self.passes, g_held, g_new):
+            fa = np.where(va, np.maximum(ps.lam / ps.eps - ga, 0.0), 0.0)
+            fb = np.where(vb, np.maximum(ps.lam / ps.eps - gb, 0.0), 0.0)
+            if fa.size:
+                out = max(out, float(np.max(np.abs(fa - fb))))
+        return out
+
     def augment(self, x: np.ndarray, time: float) -> bool:
         """The AL update of the base class; with ``smooth_master`` also the refresh of the
         master's vertex normals and curvatures at the converged state: with every AL update,
         and on its own (True: Newton again) when any normal has turned by more than
-        ``normal_tolerance`` since they were taken, at most ``normal_max_updates`` times per
-        step (the refresh can cycle where a slave corner presses on a master edge: the edge's
-        normals follow the force that they direct). The angle left at the end is reported as
-        ``max_normal_lag`` (rad) in the step summary. (Refreshing only once the multipliers had
+        ``normal_tolerance`` since they were taken, or (with an AL tolerance) when the frames of
+        the converged state would move some slave's contact by more than ``al_tolerance`` (see
+        :meth:`_frame_shift`; docs/knee.md "Smoothed RF-VI contact"), at most
+        ``normal_max_updates`` times per step (the refresh can cycle where a slave corner presses
+        on a master edge: the edge's normals follow the force that they direct). The angle and
+        the shift left at the end are reported as ``max_normal_lag`` (rad) and
+        ``max_frame_shift`` (m) in the step summary. (Refreshing only once the multipliers had
         settled stopped the seed-parameter coarse rf_vi at 94.1 deg; with them it reaches 100.)"""
         updated = super().augment(x, time)
         if not self.smooth_master:
@@ -601,6 +623,13 @@ class DeformableContact(_ContactTerm):
                       for a, b in zip(new, self._frames))
         turned = float(np.arccos(np.clip(cos_min, -1.0, 1.0)))
         refresh = 1.0 - cos_min > 1.0 - np.cos(self.normal_tolerance)
+        why = f"master normals turned by up to {np.degrees(turned):.2f} deg"
+        if not refresh and self.al_tolerance is not None and self._n_normal < self.normal_max_updates:
+            # the curvatures can go stale while the normals barely turn (the RF rolling over the
+            # VI's edge: normals turned by 1.8 deg, contact moved by mm): compare the contact
+            shift = self._frame_shift(x, time, new)
+            refresh = shift > self.al_tolerance
+            why = f"master frames moved the contact by {shift:.2e} m"
         if refresh and self._n_normal < self.normal_max_updates:
             self._frames = new
             self._normal_lag = 0.0
@@ -608,8 +637,7 @@ class DeformableContact(_ContactTerm):
             self._restart_al_history()
             self._n_normal += 1
             self.n_normal_updates += 1
-            self.last_update = (f"{self.name}: master normals turned by up to "
-                                f"{np.degrees(turned):.2f} deg")
+            self.last_update = f"{self.name}: {why}"
             return True
         self._normal_lag = turned
         return False
@@ -619,6 +647,9 @@ class DeformableContact(_ContactTerm):
         if self.smooth_master:
             out["normal_updates"] = float(self._n_normal)
             out["max_normal_lag"] = float(self._normal_lag)
+            # the held frames' error at the accepted state, as a gap (m): the master's normals
+            # and curvatures taken at this state would move some slave's contact by this much
+            out["max_frame_shift"] = self._frame_shift(x, time, self._master_frames(x))
         return out
 
     def _force_nodes(self) -> np.ndarray:

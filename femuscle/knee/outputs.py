@@ -177,6 +177,9 @@ class KneeOutputs:
             "theta_min": float(g["theta"].min()), "theta_max": float(g["theta"].max()),
             "J_min": float(g["J"].min()), "J_max": float(g["J"].max()),
             "max_penetration_m": float(res.term_summary.get("max_penetration", 0.0)),
+            # smoothed-master contact: how far master frames taken at this state would move the
+            # contact of the held ones (m; the penetration above is measured with the held ones)
+            "max_frame_shift_m": float(res.term_summary.get("max_frame_shift", 0.0)),
             # viscous stabilisation (femuscle.solve.stabilisation): the damping force left in this
             # state (N), as a share of the muscles' insertion forces, and the work done so far (J)
             "stabilisation_force_n": f_stab,
@@ -279,6 +282,7 @@ class KneeOutputs:
             "J_min": min(s["J_min"] for s in st), "J_max": max(s["J_max"] for s in st),
             "theta_min": min(s["theta_min"] for s in st), "theta_max": max(s["theta_max"] for s in st),
             "max_penetration_m": max(s["max_penetration_m"] for s in st),
+            "max_frame_shift_m": max(s.get("max_frame_shift_m", 0.0) for s in st),
             "stabilisation": {
                 "zeta": float(kp.case.solver.get("stabilisation", 0.0)),
                 "ramp_zeta": kp.case.ramp_zeta,
