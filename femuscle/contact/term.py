@@ -510,6 +510,8 @@ class DeformableContact(_ContactTerm):
             self.n_normal_updates = 0  # over the whole run
             self._n_normal = 0  # in the current step
             self._normal_lag = 0.0
+            # (positions, frame shift in m) of the last converged state augment checked
+            self._frame_lag: tuple[np.ndarray, float] | None = None
         else:
             self._searches = [DeformableSearch(m.faces, ps.slave, r, search_margin * r)
                               for (s, m), ps in zip(sides, passes)]
@@ -624,11 +626,11 @@ class DeformableContact(_ContactTerm):
         turned = float(np.arccos(np.clip(cos_min, -1.0, 1.0)))
         refresh = 1.0 - cos_min > 1.0 - np.cos(self.normal_tolerance)
         why = f"master normals turned by up to {np.degrees(turned):.2f} deg"
-        if not refresh and self.al_tolerance is not None and self._n_normal < self.normal_max_updates:
+        shift = self._frame_shift(x, time, new)
+        if not refresh and self.al_tolerance is not None and shift > self.al_tolerance:
             # the curvatures can go stale while the normals barely turn (the RF rolling over the
             # VI's edge: normals turned by 1.8 deg, contact moved by mm): compare the contact
-            shift = self._frame_shift(x, time, new)
-            refresh = shift > self.al_tolerance
+            refresh = True
             why = f"master frames moved the contact by {shift:.2e} m"
         if refresh and self._n_normal < self.normal_max_updates:
             self._frames = new
@@ -640,6 +642,8 @@ class DeformableContact(_ContactTerm):
             self.last_update = f"{self.name}: {why}"
             return True
         self._normal_lag = turned
+        # kept with its state: the step summary of this (accepted) state reports it
+        self._frame_lag = (x.copy(), shift)
         return False
 
     def _compute_summary(self, x: np.ndarray, time: float) -> dict[str, float]:
@@ -649,7 +653,11 @@ class DeformableContact(_ContactTerm):
             out["max_normal_lag"] = float(self._normal_lag)
             # the held frames' error at the accepted state, as a gap (m): the master's normals
             # and curvatures taken at this state would move some slave's contact by this much
-            out["max_frame_shift"] = self._frame_shift(x, time, self._master_frames(x))
+            # (found by the last augment at this state; computed here when there was none, e.g.
+            # an increment converged without an iteration)
+            lag = self._frame_lag
+            out["max_frame_shift"] = (lag[1] if lag is not None and np.array_equal(lag[0], x)
+                                      else self._frame_shift(x, time, self._master_frames(x)))
         return out
 
     def _force_nodes(self) -> np.ndarray:
