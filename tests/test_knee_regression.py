@@ -80,6 +80,22 @@ def test_invariants_of_kept_states(run):
         assert fe["max"] - fe["min"] > 0.02 * fe["median"] > 0
 
 
+def test_no_slave_node_inside_the_body_it_presses_on(run, request):
+    """The penetration bound checked independently of the contact's gap functions: every contact
+    slave node's depth inside the other body's actual closed surface (femuscle.contact.overlap),
+    in every kept state, <= 0.5 mm. The main job fails it at 100 deg: 23 RF nodes sink up to
+    2.1 mm into the VI where the RF wraps the VI's lateral edge and the smoothed master's facing
+    test drops them (docs/knee.md "The independent penetration check")."""
+    if request.node.callspec.id == "rf_vi_knee":
+        request.applymarker(pytest.mark.xfail(strict=True, reason="known, not fixed: RF nodes 2.1 mm inside the "
+                                              "VI at 100 deg, missed by the smoothed master's facing test"))
+    _, out = run
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s["overlap_m"]) == {"rectus_femoris/femur", "vastus_intermedius/femur",
+                                   "rectus_femoris/vastus_intermedius"}
+    assert s["max_overlap_m"] <= 5e-4, s["overlap_m"]
+
+
 @pytest.mark.xfail(strict=True, reason="known, not fixed: with G1 = G2 of 0.5-5 kPa the Q1P0 element's pointwise J "
                    "drifts far from its element dilatation (Gauss-point J 0.4-1.7 at theta ~ 1), and the tendons' "
                    "K = 2e7 Pa gives theta up to ~1.6 there; docs/knee.md 'Volume'")

@@ -78,6 +78,9 @@ class KneeProblem:
     #: every bone of the case by its name, carrying its surface and its body's motion (several
     #: bones may ride on one body, e.g. a second surface fixed to the femur)
     bones: dict[str, RigidBody] = field(default_factory=dict)
+    #: the contact pairs' slave nodes against their masters' closed surfaces: the independent
+    #: penetration check of every kept state (femuscle.contact.overlap)
+    overlap_checks: list = field(default_factory=list)
 
 
 def _muscle_mesh(spec: KneeMuscleSpec, where: str) -> HexMesh:
@@ -322,6 +325,7 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
             raise CaseError(f"{path}: contact[{i}]: {exc}") from None
         excluded[label] = int(bad.size)
         terms.append(term)
+    checks = _overlap_checks(case, blocks, mesh, terms, bone_of)
 
     a_val = case.activation
     F = case.matrix_continuation
@@ -355,7 +359,23 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
                   stabilisation=case.ramp_stabilisation),
              Step(1.0 + k.end_deg - k.start_deg, dt=k.step_deg, dt_min=k.min_step_deg, dt_max=k.max_step_deg, name="flexion")]
     return KneeProblem(case, model, problem, steps, mesh, blocks, bodies, labels, terms,
-                       np.concatenate(region_id), excluded, bone_of)
+                       np.concatenate(region_id), excluded, bone_of, checks)
+
+
+def _overlap_checks(case, blocks, mesh: HexMesh, terms, bone_of) -> list:
+    """Per contact pair and pass: its slave nodes and the closed surface of the body they press
+    on (the other muscle's whole boundary, or the bone), for the geometric penetration check."""
+    from femuscle.contact.overlap import PairOverlap, boundary_triangles
+
+    out = []
+    for c, term in zip(case.contact, terms):
+        label = f"{c.slave}/{c.master}"
+        if c.kind == "rigid":
+            out.append(PairOverlap(label, term.passes[0].slave, bone_of[c.master].triangles, bone=c.master))
+            continue
+        for ps, body in zip(term.passes, (c.master, c.slave)):
+            out.append(PairOverlap(label, ps.slave, boundary_triangles(mesh.cells[blocks[body].elements])))
+    return out
 
 
 def _without_initial_overlap(make, x0, exclude: bool):

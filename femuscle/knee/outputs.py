@@ -154,6 +154,20 @@ class KneeOutputs:
     def on_log(self, msg: str) -> None:
         self.writer.on_log(msg)
 
+    def _overlap(self, x: np.ndarray, t: float) -> dict[str, tuple[float, int]]:
+        """The geometric penetration check of this state; the log names the deepest node of
+        every pair whose slaves sit deeper than 0.5 mm (the issue's bound)."""
+        from femuscle.contact.overlap import max_overlap
+
+        kp = self.kp
+        bones = {c.bone: kp.bones[c.bone].surface_at(t) for c in kp.overlap_checks if c.bone is not None}
+        out = max_overlap(kp.overlap_checks, x, bones)
+        for label, (depth, node) in out.items():
+            if depth > 5e-4:
+                self.writer.on_log(f"  overlap check: {label}: node {node} lies {depth:.3e} m inside the "
+                                   "body it presses on")
+        return out
+
     def on_step(self, res, solver=None) -> None:
         kp = self.kp
         knee = knee_deg(res.time, self.start_deg)
@@ -171,6 +185,7 @@ class KneeOutputs:
             fl[str(idx)] = b.fibres.lengths(x).tolist()
         f_muscle = self._forces(res, solver, knee, x)
         g = res.gauss
+        overlap = self._overlap(x, res.time)
         f_stab = float(res.term_summary.get("stabilisation_force", 0.0))
         self.states.append({
             "step": idx, "load": float(res.time), "knee_flexion_deg": knee, "iterations": int(res.iterations),
@@ -180,6 +195,10 @@ class KneeOutputs:
             # smoothed-master contact: how far master frames taken at this state would move the
             # contact of the held ones (m; the penetration above is measured with the held ones)
             "max_frame_shift_m": float(res.term_summary.get("max_frame_shift", 0.0)),
+            # the independent check (femuscle.contact.overlap): how deep each pair's slave nodes
+            # sit inside the closed surface of the body they press on (m)
+            "overlap_m": {k: v[0] for k, v in overlap.items()},
+            "max_overlap_m": max((v[0] for v in overlap.values()), default=0.0),
             # viscous stabilisation (femuscle.solve.stabilisation): the damping force left in this
             # state (N), as a share of the muscles' insertion forces, and the work done so far (J)
             "stabilisation_force_n": f_stab,
@@ -283,6 +302,11 @@ class KneeOutputs:
             "theta_min": min(s["theta_min"] for s in st), "theta_max": max(s["theta_max"] for s in st),
             "max_penetration_m": max(s["max_penetration_m"] for s in st),
             "max_frame_shift_m": max(s.get("max_frame_shift_m", 0.0) for s in st),
+            # independent of the contact's gap functions (femuscle.contact.overlap); states
+            # written before the check existed count as 0
+            "max_overlap_m": max(s.get("max_overlap_m", 0.0) for s in st),
+            "overlap_m": {k: max(s.get("overlap_m", {}).get(k, 0.0) for s in st)
+                          for k in sorted({k for s in st for k in s.get("overlap_m", {})})},
             "stabilisation": {
                 "zeta": float(kp.case.solver.get("stabilisation", 0.0)),
                 "ramp_zeta": kp.case.ramp_zeta,

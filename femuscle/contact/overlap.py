@@ -1,0 +1,91 @@
+"""An independent check of the contact: how deep contact slave nodes sit inside the body they
+press on, measured on the bodies' actual closed surfaces.
+
+The contact terms measure penetration with their own gap functions (a smoothed blend of the
+master's vertex quadrics, or a closest-facet projection) and only for the slave nodes those
+functions see. Where a gap function is wrong (a slave whose normal turns past the master's
+edge drops out of the smoothed blend's facing test and sees no master at all) the term reports
+no penetration while the node sits millimetres inside the other muscle. This module measures the
+same thing without any contact machinery: the signed distance of each pair's slave nodes to
+the master body's closed boundary (the deformed boundary of the master muscle's hexahedra, or
+the bone's triangulated surface in its current pose), via VTK's implicit distance
+(:func:`femuscle.geometry.anatomy.signed_distance`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from femuscle.errors import ContactError
+
+# the six faces of a hexahedron in VTK node order, each wound outward for a positive-volume cell
+_HEX_FACES = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]])
+
+
+def boundary_triangles(cells: np.ndarray) -> np.ndarray:
+    """The closed boundary of a set of hexahedra (C, 8) (global node ids) as outward triangles
+    (T, 3): the faces that belong to one cell only, each quad split in two."""
+    cells = np.asarray(cells, dtype=np.int64)
+    if cells.ndim != 2 or cells.shape[1] != 8 or cells.shape[0] == 0:
+        raise ContactError(f"boundary_triangles: expected (C, 8) hexahedra with C > 0, got shape {cells.shape}")
+    quads = cells[:, _HEX_FACES].reshape(-1, 4)
+    _, first, count = np.unique(np.sort(quads, axis=1), axis=0, return_index=True, return_counts=True)
+    outer = quads[first[count == 1]]
+    return np.vstack([outer[:, [0, 1, 2]], outer[:, [0, 2, 3]]])
+
+
+def depth_inside(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """How deep (m, >= 0; 0 outside) each point (P, 3) lies inside the closed surface (vertices,
+    triangles). The surface's winding is taken from its signed volume, so either orientation
+    works; it must be closed (every edge shared by two triangles)."""
+    from femuscle.geometry.anatomy import signed_distance
+    import trimesh
+
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if pts.shape[0] == 0:
+        return np.zeros(0)
+    surf = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(triangles, dtype=np.int64),
+                           process=False)
+    if not surf.is_watertight:
+        raise ContactError("depth_inside: the surface is not closed (an edge does not have exactly two triangles)")
+    if surf.volume < 0.0:
+        surf = trimesh.Trimesh(surf.vertices, surf.faces[:, ::-1], process=False)
+    return np.maximum(-signed_distance(pts, surf), 0.0)
+
+
+@dataclass(frozen=True)
+class PairOverlap:
+    """One side of a contact pair: ``slave_nodes`` (global ids) checked against the closed
+    surface of the master, given by ``master_triangles`` over mesh nodes (a muscle) or by a
+    bone (``bone``: its name; the triangles are then the bone's, over its own vertices)."""
+
+    label: str
+    slave_nodes: np.ndarray
+    master_triangles: np.ndarray
+    bone: str | None = None
+
+    def depths(self, x: np.ndarray, bone_vertices: np.ndarray | None = None) -> np.ndarray:
+        """Depth (m) of every slave node inside the master at mesh positions x (N, 3) (and, for
+        a bone, its vertices (V, 3) in the current pose)."""
+        verts = x if self.bone is None else bone_vertices
+        if verts is None:
+            raise ContactError(f"{self.label}: the bone's current vertices are needed")
+        return depth_inside(x[self.slave_nodes], verts, self.master_triangles)
+
+
+def max_overlap(checks: list[PairOverlap], x: np.ndarray, bones: dict[str, np.ndarray]) -> dict[str, tuple[float, int]]:
+    """Per check label: (largest depth in m, the node that has it; -1 when none is inside).
+    ``bones``: the current vertices of each bone a check refers to."""
+    out: dict[str, tuple[float, int]] = {}
+    for c in checks:
+        d = c.depths(x, bones.get(c.bone) if c.bone is not None else None)
+        k = int(np.argmax(d)) if d.size else -1
+        depth = float(d[k]) if k >= 0 else 0.0
+        prev = out.get(c.label, (0.0, -1))
+        if depth > prev[0]:
+            out[c.label] = (depth, int(c.slave_nodes[k]))
+        else:
+            out.setdefault(c.label, prev)
+    return out

@@ -1,0 +1,78 @@
+"""The geometric penetration check (femuscle.contact.overlap) against closed forms: the boundary
+of a hex block is its box (area, volume), points inside a box lie at their distance to the
+nearest face, and a check of slave nodes against a moved bone finds the deepest one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from femuscle.contact.overlap import PairOverlap, boundary_triangles, depth_inside, max_overlap
+from femuscle.errors import ContactError
+from femuscle.mesh.box import box_mesh
+
+L = (0.03, 0.02, 0.05)  # m
+
+
+def test_boundary_of_a_hex_block_is_its_box():
+    mesh = box_mesh(3, 2, 4, L)
+    tri = boundary_triangles(mesh.cells)
+    # 2 (3*2 + 3*4 + 2*4) boundary quads, two triangles each
+    assert tri.shape == (4 * (3 * 2 + 3 * 4 + 2 * 4), 3)
+    surf = trimesh.Trimesh(mesh.nodes, tri, process=False)
+    assert surf.is_watertight
+    assert surf.volume == pytest.approx(np.prod(L), rel=1e-12)  # positive: wound outward
+    assert surf.area == pytest.approx(2 * (L[0] * L[1] + L[0] * L[2] + L[1] * L[2]), rel=1e-12)
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_depth_of_points_inside_a_box(flip):
+    mesh = box_mesh(2, 2, 2, L)
+    tri = boundary_triangles(mesh.cells)
+    if flip:  # inward winding: the check takes the orientation from the signed volume
+        tri = tri[:, ::-1]
+    pts = np.array([
+        [0.015, 0.010, 0.045],  # 5 mm below the top face (z = 0.05); 10 mm from the y faces
+        [0.002, 0.010, 0.025],  # 2 mm inside the x = 0 face
+        [0.015, 0.010, 0.025],  # the centre: 10 mm from the y faces
+        [0.015, 0.010, 0.060],  # outside, above
+        [-0.001, 0.010, 0.025],  # outside, beside
+    ])
+    d = depth_inside(pts, mesh.nodes, tri)
+    np.testing.assert_allclose(d, [0.005, 0.002, 0.010, 0.0, 0.0], atol=1e-9)
+
+
+def test_an_open_surface_is_refused():
+    mesh = box_mesh(1, 1, 1, L)
+    tri = boundary_triangles(mesh.cells)[:-2]  # one face missing
+    with pytest.raises(ContactError, match="not closed"):
+        depth_inside(np.zeros((1, 3)), mesh.nodes, tri)
+    with pytest.raises(ContactError, match=r"\(C, 8\)"):
+        boundary_triangles(np.zeros((0, 8), dtype=np.int64))
+
+
+def test_slaves_against_a_moved_bone_and_a_muscle():
+    """Two blocks: the slave block's top nodes reach 3 mm into a bone box above it once the bone
+    has moved down by 4 mm (1 mm gap before), and 1 mm into a muscle block beside it."""
+    slave = box_mesh(2, 2, 2, (0.01, 0.01, 0.01))
+    bone = box_mesh(1, 1, 1, (0.02, 0.02, 0.02), origin=(-0.005, -0.005, 0.011))
+    bone_tri = boundary_triangles(bone.cells)
+    top = np.asarray(slave.node_sets["zmax"])
+    check_bone = PairOverlap("slave/bone", top, bone_tri, bone="bone")
+    x = slave.nodes.copy()
+    assert max_overlap([check_bone], x, {"bone": bone.nodes})["slave/bone"] == (0.0, -1)
+    moved = bone.nodes - [0.0, 0.0, 0.004]
+    depth, node = max_overlap([check_bone], x, {"bone": moved})["slave/bone"]
+    assert depth == pytest.approx(0.003, abs=1e-9) and node in top
+    with pytest.raises(ContactError, match="current vertices"):
+        check_bone.depths(x)
+    # a muscle master over mesh nodes: a second block 1 mm into the slave's x = 0.01 face
+    other = box_mesh(1, 1, 1, (0.01, 0.01, 0.01), origin=(0.009, 0.0, 0.0))
+    xs = np.vstack([x, other.nodes])
+    tri = boundary_triangles(other.cells + x.shape[0])
+    xmax = np.asarray(slave.node_sets["xmax"])
+    # the slave face's corner and edge nodes lie on the other block's faces (depth 0); its
+    # interior nodes 1 mm inside it
+    depth, node = max_overlap([PairOverlap("slave/other", xmax, tri)], xs, {})["slave/other"]
+    assert depth == pytest.approx(0.001, abs=1e-9) and node in xmax
