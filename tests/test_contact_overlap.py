@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from femuscle.contact.overlap import PairOverlap, boundary_triangles, depth_inside, max_overlap
+from femuscle.contact.overlap import PairOverlap, boundary_triangles, depth_inside, max_overlap, winding_numbers
 from femuscle.errors import ContactError
 from femuscle.mesh.box import box_mesh
 
@@ -76,3 +76,26 @@ def test_slaves_against_a_moved_bone_and_a_muscle():
     # interior nodes 1 mm inside it
     depth, node = max_overlap([PairOverlap("slave/other", xmax, tri)], xs, {})["slave/other"]
     assert depth == pytest.approx(0.001, abs=1e-9) and node in xmax
+
+
+def test_winding_numbers_of_a_distorted_block():
+    """Inside/outside comes from the winding number (1 / 0), not from the sign of VTK's implicit
+    distance (taken from the closest cell's normal, which was wrong for a point off a sharp corner
+    of the deformed RF's boundary: docs/knee.md). On a block with non-planar boundary quads the
+    winding number is 1 at interior nodes and 0 at points outside, and the depth of an inside
+    point is its distance to the surface (trimesh's brute-force closest point as reference)."""
+    from test_contact_common import perturb
+
+    mesh = box_mesh(3, 3, 3, L)
+    x = perturb(mesh.nodes, 0.08 * min(L), seed=7)
+    tri = boundary_triangles(mesh.cells)
+    boundary = np.unique(tri)
+    interior = np.setdiff1d(np.arange(mesh.n_nodes), boundary)
+    outside = np.array(L) * np.array([[1.3, 0.5, 0.5], [-0.2, -0.2, -0.2], [1.2, 1.2, 1.2], [0.5, 0.5, 1.4]])
+    w = winding_numbers(np.vstack([x[interior], outside]), x, tri)
+    np.testing.assert_allclose(w, [1.0] * interior.size + [0.0] * len(outside), atol=1e-9)
+    d = depth_inside(np.vstack([x[interior], outside]), x, tri)
+    surf = trimesh.Trimesh(x, tri, process=False)
+    ref = trimesh.proximity.closest_point_naive(surf, x[interior])[1]
+    np.testing.assert_allclose(d[:interior.size], ref, rtol=1e-9, atol=1e-12)
+    assert np.all(d[interior.size:] == 0.0)

@@ -8,14 +8,19 @@ edge drops out of the smoothed blend's facing test and sees no master at all) th
 no penetration while the node sits millimetres inside the other muscle. This module measures the
 same thing without any contact machinery: the signed distance of each pair's slave nodes to
 the master body's closed boundary (the deformed boundary of the master muscle's hexahedra, or
-the bone's triangulated surface in its current pose), via VTK's implicit distance
-(:func:`femuscle.geometry.anatomy.signed_distance`).
+the bone's triangulated surface in its current pose): a node is inside when the surface's
+generalised winding number at it is above 1/2 (solid angles, van Oosterom & Strackee 1983, IEEE
+Trans Biomed Eng 30:125; Jacobson et al. 2013, ACM TOG 32:33), and its depth is its distance to
+the surface (VTK's implicit distance, :func:`femuscle.geometry.anatomy.signed_distance`, whose
+own sign is not used: VTK takes it from the closest cell's normal, which is wrong for points
+whose closest point is a sharp corner of the hexahedral boundary).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from femuscle.errors import ContactError
@@ -36,6 +41,38 @@ def boundary_triangles(cells: np.ndarray) -> np.ndarray:
     return np.vstack([outer[:, [0, 1, 2]], outer[:, [0, 2, 3]]])
 
 
+@nb.njit(cache=True, parallel=True)
+def winding_numbers(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """The generalised winding number (P,) of a triangle surface at each point: the sum of the
+    triangles' signed solid angles over 4 pi (1 inside a closed outward surface, 0 outside).
+    Points outside the surface's bounding box get 0 without the sum."""
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for k in range(3):
+        lo[k] = vertices[:, k].min()
+        hi[k] = vertices[:, k].max()
+    out = np.zeros(points.shape[0])
+    for p in nb.prange(points.shape[0]):
+        px, py, pz = points[p, 0], points[p, 1], points[p, 2]
+        if px < lo[0] or px > hi[0] or py < lo[1] or py > hi[1] or pz < lo[2] or pz > hi[2]:
+            continue
+        acc = 0.0
+        for t in range(triangles.shape[0]):
+            i0, i1, i2 = triangles[t, 0], triangles[t, 1], triangles[t, 2]
+            ax, ay, az = vertices[i0, 0] - px, vertices[i0, 1] - py, vertices[i0, 2] - pz
+            bx, by, bz = vertices[i1, 0] - px, vertices[i1, 1] - py, vertices[i1, 2] - pz
+            cx, cy, cz = vertices[i2, 0] - px, vertices[i2, 1] - py, vertices[i2, 2] - pz
+            la = np.sqrt(ax * ax + ay * ay + az * az)
+            lb = np.sqrt(bx * bx + by * by + bz * bz)
+            lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+            det = ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)
+            den = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (bx * cx + by * cy + bz * cz) * la
+                   + (cx * ax + cy * ay + cz * az) * lb)
+            acc += 2.0 * np.arctan2(det, den)
+        out[p] = acc / (4.0 * np.pi)
+    return out
+
+
 def depth_inside(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """How deep (m, >= 0; 0 outside) each point (P, 3) lies inside the closed surface (vertices,
     triangles). The surface's winding is taken from its signed volume, so either orientation
@@ -52,7 +89,12 @@ def depth_inside(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray
         raise ContactError("depth_inside: the surface is not closed (an edge does not have exactly two triangles)")
     if surf.volume < 0.0:
         surf = trimesh.Trimesh(surf.vertices, surf.faces[:, ::-1], process=False)
-    return np.maximum(-signed_distance(pts, surf), 0.0)
+    inside = winding_numbers(pts, np.ascontiguousarray(surf.vertices, dtype=np.float64),
+                             np.ascontiguousarray(surf.faces, dtype=np.int64)) > 0.5
+    depth = np.zeros(pts.shape[0])
+    if inside.any():
+        depth[inside] = np.abs(signed_distance(pts[inside], surf))
+    return depth
 
 
 @dataclass(frozen=True)

@@ -363,8 +363,9 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
 
 
 def _overlap_checks(case, blocks, mesh: HexMesh, terms, bone_of) -> list:
-    """Per contact pair and pass: its slave nodes and the closed surface of the body they press
-    on (the other muscle's whole boundary, or the bone), for the geometric penetration check."""
+    """Per contact pair: its slave nodes and the closed surface of the body they press on (the
+    other muscle's whole boundary, or the bone), and for muscle pairs also the other way round,
+    for the geometric penetration check."""
     from femuscle.contact.overlap import PairOverlap, boundary_triangles
 
     out = []
@@ -373,8 +374,13 @@ def _overlap_checks(case, blocks, mesh: HexMesh, terms, bone_of) -> list:
         if c.kind == "rigid":
             out.append(PairOverlap(label, term.passes[0].slave, bone_of[c.master].triangles, bone=c.master))
             continue
-        for ps, body in zip(term.passes, (c.master, c.slave)):
-            out.append(PairOverlap(label, ps.slave, boundary_triangles(mesh.cells[blocks[body].elements])))
+        # both ways, whether the pair has one pass or two: the slaves in the master muscle, and
+        # the master's surface nodes in the slave muscle without its excluded regions (where two
+        # tendons merge they are one body, not two in contact)
+        slave_body = np.setdiff1d(blocks[c.slave].elements,
+                                  _excluded_elements(blocks[c.slave], c.exclude_regions, label, c.exclude_w_range))
+        out.append(PairOverlap(label, term.passes[0].slave, boundary_triangles(mesh.cells[blocks[c.master].elements])))
+        out.append(PairOverlap(label, term.sides[0][1].nodes, boundary_triangles(mesh.cells[slave_body])))
     return out
 
 
@@ -410,8 +416,18 @@ def _without_regions(surface, block: "MuscleBlock", regions: tuple[str, ...], wh
     no node of an excluded region is a slave)."""
     if not regions:
         return surface
+    cut = np.isin(surface.elements, _excluded_elements(block, regions, where, w_range))
+    if not cut.any():
+        return surface
+    return _drop_nodes(surface, np.unique(surface.faces[cut]))
+
+
+def _excluded_elements(block: "MuscleBlock", regions: tuple[str, ...], where: str,
+                       w_range: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
+    """Global ids of the block's elements in the named element sets whose centroid's template w
+    lies in ``w_range`` (a contact pair's ``exclude_regions``)."""
     sets = block.mesh.element_sets
-    drop = []
+    drop = [np.zeros(0, dtype=np.int64)]
     for r in regions:
         if r not in sets:
             raise CaseError(f"{where}.exclude_regions: muscle {block.name!r} has no element set {r!r}"
@@ -419,10 +435,7 @@ def _without_regions(surface, block: "MuscleBlock", regions: tuple[str, ...], wh
         el = np.asarray(sets[r], dtype=np.int64)
         w = block.mesh.template_uvw[block.mesh.cells[el]][:, :, 2].mean(axis=1)
         drop.append(el[(w >= w_range[0]) & (w <= w_range[1])] + block.element_offset)
-    cut = np.isin(surface.elements, np.concatenate(drop))
-    if not cut.any():
-        return surface
-    return _drop_nodes(surface, np.unique(surface.faces[cut]))
+    return np.concatenate(drop)
 
 
 def _drop_nodes(surface, nodes: np.ndarray):
