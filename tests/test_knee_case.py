@@ -219,7 +219,7 @@ def test_contact_exclude_w_range_keeps_the_rest_of_the_region(tmp_path):
     def case_with(line: str, drop_regions: bool = False):
         text = base.replace('exclude_regions = ["tendon"]', "" if drop_regions else 'exclude_regions = ["tendon"]\n' + line)
         if drop_regions:
-            text = text.replace("two_pass = false", "two_pass = false\n" + line)
+            text = text.replace("two_pass = true", "two_pass = true\n" + line)
         p = tmp_path / "c.toml"
         p.write_text(text)
         return load_case(p)

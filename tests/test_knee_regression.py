@@ -1,10 +1,11 @@
 """Regression: the coarse rf_vi case end to end through the CLI (and, marked slow, the main job
-``cases/rf_vi_knee.toml``: ~26 min single-threaded; ``python -m pytest -m slow
-tests/test_knee_regression.py``).
+``cases/rf_vi_knee.toml``: ~45 min single-threaded with the two-pass RF-VI pair; ``python -m
+pytest -m slow tests/test_knee_regression.py``).
 
 The run must reach 100 deg (exit code 0) and satisfy the issue's invariants in every state it
-kept: contact penetration <= 0.5 mm, every tracked fibre reported in every state, moment-arm peaks
-of 2-6 cm. The volume invariant |J - 1| <= 1 % is not met today: an expected failure (xfail,
+kept: contact penetration <= 0.5 mm (as the contact terms measure it, and independently of them:
+no node deeper than that inside the body it presses on), every tracked fibre reported in every
+state, moment-arm peaks of 2-6 cm. The volume invariant |J - 1| <= 1 % is not met today: an expected failure (xfail,
 strict).
 """
 
@@ -80,15 +81,12 @@ def test_invariants_of_kept_states(run):
         assert fe["max"] - fe["min"] > 0.02 * fe["median"] > 0
 
 
-def test_no_slave_node_inside_the_body_it_presses_on(run, request):
-    """The penetration bound checked independently of the contact's gap functions: every contact
-    slave node's depth inside the other body's actual closed surface (femuscle.contact.overlap),
-    in every kept state, <= 0.5 mm. The main job fails it at 100 deg: 23 RF nodes sink up to
-    2.1 mm into the VI where the RF wraps the VI's lateral edge and the smoothed master's facing
-    test drops them (docs/knee.md "The independent penetration check")."""
-    if request.node.callspec.id == "rf_vi_knee":
-        request.applymarker(pytest.mark.xfail(strict=True, reason="known, not fixed: RF nodes 2.1 mm inside the "
-                                              "VI at 100 deg, missed by the smoothed master's facing test"))
+def test_no_node_inside_the_body_it_presses_on(run):
+    """The penetration bound checked independently of the contact's gap functions: in every kept
+    state no contact node lies deeper than 0.5 mm inside the closed surface of the body it
+    presses on (femuscle.contact.overlap; muscle pairs both ways). With the RF-VI pair one-pass
+    (before) it failed: the VI's nodes 0.54 mm inside the RF (coarse; main job 0.64 mm, and RF
+    nodes 2.09 mm inside the VI at 100 deg)."""
     _, out = run
     s = json.loads((out / "summary.json").read_text())
     assert set(s["overlap_m"]) == {"rectus_femoris/femur", "vastus_intermedius/femur",
