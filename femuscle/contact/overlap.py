@@ -5,13 +5,14 @@ The contact terms measure penetration with their own gap functions (a smoothed b
 master's vertex quadrics, or a closest-facet projection) and only for the slave nodes those
 functions see. Where a gap function is wrong (a slave whose normal turns past the master's
 edge drops out of the smoothed blend's facing test and sees no master at all) the term reports
-no penetration while the node sits millimetres inside the other muscle. This module measures the
-same thing without any contact machinery: the signed distance of each pair's slave nodes to
-the master body's closed boundary (the deformed boundary of the master muscle's hexahedra, or
-the bone's triangulated surface in its current pose): a node is inside when the surface's
-generalised winding number at it is above 1/2 (solid angles, van Oosterom & Strackee 1983, IEEE
-Trans Biomed Eng 30:125; Jacobson et al. 2013, ACM TOG 32:33), and its depth is its distance to
-the surface (VTK's implicit distance, :func:`femuscle.geometry.anatomy.signed_distance`, whose
+no penetration while the node sits millimetres inside the other muscle; a one-pass pair does not
+stop the master's nodes at all. This module measures the same thing without any contact
+machinery: how deep the contact nodes lie inside the closed boundary of the body they press on
+(the deformed boundary of a muscle's hexahedra, or a bone's triangulated surface in its current
+pose; the knee runs check muscle pairs both ways, femuscle.knee.assemble). A node is inside
+when the surface's generalised winding number at it is above 1/2 (solid angles, van Oosterom &
+Strackee 1983, IEEE Trans Biomed Eng 30:125; Jacobson et al. 2013, ACM TOG 32:33), and its depth
+is its distance to the surface (VTK's implicit distance, :func:`femuscle.geometry.anatomy.signed_distance`, whose
 own sign is not used: VTK takes it from the closest cell's normal, which is wrong for points
 whose closest point is a sharp corner of the hexahedral boundary).
 """
@@ -22,8 +23,10 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
+import trimesh
 
 from femuscle.errors import ContactError
+from femuscle.geometry.anatomy import signed_distance
 
 # the six faces of a hexahedron in VTK node order, each wound outward for a positive-volume cell
 _HEX_FACES = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]])
@@ -77,9 +80,6 @@ def depth_inside(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray
     """How deep (m, >= 0; 0 outside) each point (P, 3) lies inside the closed surface (vertices,
     triangles). The surface's winding is taken from its signed volume, so either orientation
     works; it must be closed (every edge shared by two triangles)."""
-    from femuscle.geometry.anatomy import signed_distance
-    import trimesh
-
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if pts.shape[0] == 0:
         return np.zeros(0)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from femuscle.case import KneeCase, KneeMuscleSpec, _suggest
+from femuscle.contact.overlap import PairOverlap, boundary_triangles
 from femuscle.errors import CaseError, FemuscleError, ParameterError
 from femuscle.kinematics.bodies import RigidBody
 from femuscle.kinematics.knee import KneeKinematics
