@@ -11,13 +11,14 @@ import trimesh
 from femuscle.contact.overlap import PairOverlap, boundary_triangles, depth_inside, max_overlap, winding_numbers
 from femuscle.errors import ContactError
 from femuscle.mesh.box import box_mesh
+from femuscle.mesh.hexmesh import HexMesh
 
 L = (0.03, 0.02, 0.05)  # m
 
 
 def test_boundary_of_a_hex_block_is_its_box():
     mesh = box_mesh(3, 2, 4, L)
-    tri = boundary_triangles(mesh.cells)
+    tri = boundary_triangles(mesh)
     # 2 (3*2 + 3*4 + 2*4) boundary quads, two triangles each
     assert tri.shape == (4 * (3 * 2 + 3 * 4 + 2 * 4), 3)
     surf = trimesh.Trimesh(mesh.nodes, tri, process=False)
@@ -29,7 +30,7 @@ def test_boundary_of_a_hex_block_is_its_box():
 @pytest.mark.parametrize("flip", [False, True])
 def test_depth_of_points_inside_a_box(flip):
     mesh = box_mesh(2, 2, 2, L)
-    tri = boundary_triangles(mesh.cells)
+    tri = boundary_triangles(mesh)
     if flip:  # inward winding: the check takes the orientation from the signed volume
         tri = tri[:, ::-1]
     pts = np.array([
@@ -45,11 +46,11 @@ def test_depth_of_points_inside_a_box(flip):
 
 def test_an_open_surface_is_refused():
     mesh = box_mesh(1, 1, 1, L)
-    tri = boundary_triangles(mesh.cells)[:-2]  # one face missing
+    tri = boundary_triangles(mesh)[:-2]  # one face missing
     with pytest.raises(ContactError, match="not closed"):
         depth_inside(np.zeros((1, 3)), mesh.nodes, tri)
-    with pytest.raises(ContactError, match=r"\(C, 8\)"):
-        boundary_triangles(np.zeros((0, 8), dtype=np.int64))
+    with pytest.raises(ContactError, match="empty element selection"):
+        boundary_triangles(mesh, np.zeros(0, dtype=np.int64))
 
 
 def test_slaves_against_a_moved_bone_and_a_muscle():
@@ -57,7 +58,7 @@ def test_slaves_against_a_moved_bone_and_a_muscle():
     has moved down by 4 mm (1 mm gap before), and 1 mm into a muscle block beside it."""
     slave = box_mesh(2, 2, 2, (0.01, 0.01, 0.01))
     bone = box_mesh(1, 1, 1, (0.02, 0.02, 0.02), origin=(-0.005, -0.005, 0.011))
-    bone_tri = boundary_triangles(bone.cells)
+    bone_tri = boundary_triangles(bone)
     top = np.asarray(slave.node_sets["zmax"])
     check_bone = PairOverlap("slave/bone", top, bone_tri, bone="bone")
     x = slave.nodes.copy()
@@ -69,8 +70,9 @@ def test_slaves_against_a_moved_bone_and_a_muscle():
         check_bone.depths(x)
     # a muscle master over mesh nodes: a second block 1 mm into the slave's x = 0.01 face
     other = box_mesh(1, 1, 1, (0.01, 0.01, 0.01), origin=(0.009, 0.0, 0.0))
-    xs = np.vstack([x, other.nodes])
-    tri = boundary_triangles(other.cells + x.shape[0])
+    both = HexMesh(nodes=np.vstack([x, other.nodes]), cells=np.vstack([slave.cells, other.cells + x.shape[0]]))
+    xs = both.nodes
+    tri = boundary_triangles(both, np.arange(slave.n_elements, both.n_elements))
     xmax = np.asarray(slave.node_sets["xmax"])
     # the slave face's corner and edge nodes lie on the other block's faces (depth 0); its
     # interior nodes 1 mm inside it
@@ -88,7 +90,7 @@ def test_winding_numbers_of_a_distorted_block():
 
     mesh = box_mesh(3, 3, 3, L)
     x = perturb(mesh.nodes, 0.08 * min(L), seed=7)
-    tri = boundary_triangles(mesh.cells)
+    tri = boundary_triangles(mesh)
     boundary = np.unique(tri)
     interior = np.setdiff1d(np.arange(mesh.n_nodes), boundary)
     outside = np.array(L) * np.array([[1.3, 0.5, 0.5], [-0.2, -0.2, -0.2], [1.2, 1.2, 1.2], [0.5, 0.5, 1.4]])

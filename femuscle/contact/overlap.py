@@ -25,23 +25,20 @@ import numba as nb
 import numpy as np
 import trimesh
 
+from femuscle.contact.surfaces import boundary_faces
 from femuscle.errors import ContactError
+from femuscle.fem.hex8 import FACES
 from femuscle.geometry.anatomy import signed_distance
-
-# the six faces of a hexahedron in VTK node order, each wound outward for a positive-volume cell
-_HEX_FACES = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]])
+from femuscle.mesh.hexmesh import HexMesh
 
 
-def boundary_triangles(cells: np.ndarray) -> np.ndarray:
-    """The closed boundary of a set of hexahedra (C, 8) (global node ids) as outward triangles
-    (T, 3): the faces that belong to one cell only, each quad split in two."""
-    cells = np.asarray(cells, dtype=np.int64)
-    if cells.ndim != 2 or cells.shape[1] != 8 or cells.shape[0] == 0:
-        raise ContactError(f"boundary_triangles: expected (C, 8) hexahedra with C > 0, got shape {cells.shape}")
-    quads = cells[:, _HEX_FACES].reshape(-1, 4)
-    _, first, count = np.unique(np.sort(quads, axis=1), axis=0, return_index=True, return_counts=True)
-    outer = quads[first[count == 1]]
-    return np.vstack([outer[:, [0, 1, 2]], outer[:, [0, 2, 3]]])
+def boundary_triangles(mesh: HexMesh, elements: np.ndarray | None = None) -> np.ndarray:
+    """The closed boundary of a hex mesh (or of its ``elements``) as outward triangles (T, 3) of
+    global node ids: its boundary faces (:func:`femuscle.contact.surfaces.boundary_faces`), each
+    quad split in two."""
+    ef = boundary_faces(mesh, elements)
+    quads = mesh.cells[ef[:, 0][:, None], FACES[ef[:, 1]]]
+    return np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
 
 
 @nb.njit(cache=True, parallel=True)
@@ -123,11 +120,8 @@ def max_overlap(checks: list[PairOverlap], x: np.ndarray, bones: dict[str, np.nd
     out: dict[str, tuple[float, int]] = {}
     for c in checks:
         d = c.depths(x, bones.get(c.bone) if c.bone is not None else None)
-        k = int(np.argmax(d)) if d.size else -1
-        depth = float(d[k]) if k >= 0 else 0.0
-        prev = out.get(c.label, (0.0, -1))
-        if depth > prev[0]:
-            out[c.label] = (depth, int(c.slave_nodes[k]))
-        else:
-            out.setdefault(c.label, prev)
+        out.setdefault(c.label, (0.0, -1))
+        if d.size and d.max() > out[c.label][0]:
+            k = int(np.argmax(d))
+            out[c.label] = (float(d[k]), int(c.slave_nodes[k]))
     return out

@@ -380,8 +380,8 @@ def _overlap_checks(case, blocks, mesh: HexMesh, terms, bone_of) -> list:
         # tendons merge they are one body, not two in contact)
         slave_body = np.setdiff1d(blocks[c.slave].elements,
                                   _excluded_elements(blocks[c.slave], c.exclude_regions, label, c.exclude_w_range))
-        out.append(PairOverlap(label, term.passes[0].slave, boundary_triangles(mesh.cells[blocks[c.master].elements])))
-        out.append(PairOverlap(label, term.sides[0][1].nodes, boundary_triangles(mesh.cells[slave_body])))
+        out.append(PairOverlap(label, term.passes[0].slave, boundary_triangles(mesh, blocks[c.master].elements)))
+        out.append(PairOverlap(label, term.sides[0][1].nodes, boundary_triangles(mesh, slave_body)))
     return out
 
 

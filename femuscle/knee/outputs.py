@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from femuscle.contact.overlap import max_overlap
 from femuscle.fem.assembly import scatter_vector
 from femuscle.io.atomic import write_atomic, write_text_atomic
 from femuscle.knee.assemble import KneeProblem, knee_deg
@@ -157,8 +158,6 @@ class KneeOutputs:
     def _overlap(self, x: np.ndarray, t: float) -> dict[str, tuple[float, int]]:
         """The geometric penetration check of this state; the log names the deepest node of
         every pair whose slaves sit deeper than 0.5 mm (the issue's bound)."""
-        from femuscle.contact.overlap import max_overlap
-
         kp = self.kp
         bones = {c.bone: kp.bones[c.bone].surface_at(t) for c in kp.overlap_checks if c.bone is not None}
         out = max_overlap(kp.overlap_checks, x, bones)
