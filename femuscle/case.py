@@ -185,7 +185,7 @@ SOLVER_KEYS = {"rtol": float, "etol": float, "dtol": float, "atol": float, "max_
                "stabilise_after": int, "stabilise_about": str, "relax_at_step_end": bool,
                "relax_holds": int, "ls_energy": bool, "inertia_correction": bool,
                "inertia_delta0": float, "al_update": str, "inertia_skip_unshifted": bool,
-               "shift_retries": int}
+               "shift_retries": int, "linear_threads": int}
 
 
 def _read_solver(top: "_Reader") -> dict:

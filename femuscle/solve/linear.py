@@ -8,6 +8,16 @@
 * :class:`ScipySolver` — SciPy's SuperLU on the full matrix (used where MKL is unavailable).
 
 ``make_solver("auto")`` returns PARDISO when pypardiso imports and works, SciPy otherwise.
+
+PARDISO's thread count changes its round-off (the order of its sums; MKL's CNR mode does not
+cover a changed count): 4e-11 relative in a solution of the default knee tangent between one
+and two threads (benchmarks/bench_pardiso_threads.py). On a path through an instability (the
+knee cases' snap at 90-95 deg) that is enough to send Newton to another state, or to none, so
+:class:`PardisoSolver` runs single-threaded unless asked otherwise. With numba's kernels
+(per-element writes, serial scatter: bitwise the same for any thread count) and BLAS held to
+one thread during a solve (:meth:`femuscle.solve.newton.NewtonSolver.solve`), a run's result
+then does not depend on the machine's cores. A second PARDISO thread gained 2-25 % per
+factorisation of the 24 k-dof default knee tangent in our measurements.
 """
 
 from __future__ import annotations
@@ -56,8 +66,13 @@ class PardisoSolver:
     name = "pardiso"
     upper = True
 
-    def __init__(self, mtype: int = -2, iparm: dict[int, int] | None = None) -> None:
+    def __init__(self, mtype: int = -2, iparm: dict[int, int] | None = None, threads: int = 1) -> None:
         import pypardiso  # noqa: F401  (import error -> caller falls back)
+
+        if threads < 1:
+            raise FemuscleError(f"PARDISO threads must be >= 1, got {threads}")
+        #: OpenMP threads of PARDISO
+        self.threads = int(threads)
 
         #: extra iparm settings, 1-based as in the MKL manual, applied before the analysis
         self.iparm_overrides = dict(iparm or {})
@@ -76,6 +91,11 @@ class PardisoSolver:
         import ctypes
 
         ps = self._ps
+        # MKL's PARDISO domain (MKL_DOMAIN_PARDISO = 4) is process-wide: set before every call, so
+        # that each solver runs all its phases with its own count (a count changed between the
+        # analysis and the factorisation of one handle crashed MKL here); the domain's count
+        # takes precedence over MKL's global one
+        ps.libmkl.MKL_Domain_Set_Num_Threads(self.threads, 4)
         x = np.zeros_like(b)
         err = ctypes.c_int32(0)
         i32 = ctypes.POINTER(ctypes.c_int32)
@@ -157,13 +177,14 @@ class PardisoNonsymmetric:
         pass
 
 
-def make_solver(name: str = "auto"):
-    """A linear solver by name: "auto" (PARDISO if available, else SciPy), "pardiso", "scipy"."""
+def make_solver(name: str = "auto", threads: int = 1):
+    """A linear solver by name: "auto" (PARDISO if available, else SciPy), "pardiso", "scipy";
+    ``threads``: PARDISO's thread count (see the module docstring)."""
     if name not in ("auto", "pardiso", "scipy", "pardiso-nonsym"):
         raise FemuscleError(f"unknown linear solver {name!r}: expected 'auto', 'pardiso' or 'scipy'")
     if name in ("auto", "pardiso"):
         try:
-            return PardisoSolver()
+            return PardisoSolver(threads=threads)
         except (ImportError, OSError) as exc:
             if name == "pardiso":
                 raise FemuscleError(f"PARDISO (pypardiso/MKL) is not available here: {exc}") from exc

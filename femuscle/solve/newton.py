@@ -102,6 +102,9 @@ class SolverSettings:
     relax_at_step_end: bool = True
     relax_holds: int = 30
     linear_solver: str = "auto"
+    #: PARDISO's threads. 1 makes the result independent of the thread count (femuscle.solve.linear);
+    #: more gain 10-25 % per factorisation of the default knee tangent and change the round-off
+    linear_threads: int = 1
     progress: bool = True
     #: at a converged state, "first": the first force term (in order) whose AL multipliers need
     #: an update updates, one term per Newton solve; "all": every such term updates at once
@@ -120,6 +123,8 @@ class SolverSettings:
                                  f"{self.stabilise_about!r}")
         if self.al_update not in ("first", "all"):
             raise ParameterError(f"solver setting al_update must be 'first' or 'all', got {self.al_update!r}")
+        if self.linear_threads < 1:
+            raise ParameterError(f"solver setting linear_threads must be >= 1, got {self.linear_threads}")
         if self.relax_holds < 0:
             raise ParameterError(f"solver setting relax_holds must be >= 0, got {self.relax_holds}")
         if self.stabilise_after < 0:
@@ -171,7 +176,7 @@ class NewtonSolver:
         self.settings = settings or SolverSettings()
         self.callbacks = list(callbacks)
         self._log_fn = log
-        self.linear = make_solver(self.settings.linear_solver)
+        self.linear = make_solver(self.settings.linear_solver, self.settings.linear_threads)
         self.pattern = build_pattern(self.model.mesh.cells, self.model.n_nodes, problem.fixed_dofs,
                                      upper=self.linear.upper)
         self._grown = GrowingPattern(self.pattern)
@@ -658,7 +663,20 @@ class NewtonSolver:
         return {label: Rn[nodes].sum(axis=0) for label, nodes in self.problem.reaction_groups.items()}
 
     def solve(self, steps: Sequence[Step], start: StepResult | None = None) -> list[StepResult]:
-        """Run all steps; returns the converged states (also passed to the callbacks)."""
+        """Run all steps; returns the converged states (also passed to the callbacks).
+
+        BLAS runs single-threaded meanwhile: the solver's dot products and norms of long vectors
+        (the line search's du.R, the convergence tests) go through numpy's BLAS, whose threaded
+        ddot (above 10 000 entries in OpenBLAS) sums in another order with another thread count;
+        with PARDISO single-threaded (setting ``linear_threads``) and numba's kernels exact for
+        any thread count, a run then takes the same path whatever the machine's cores
+        (tests/test_thread_independence.py)."""
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._solve_steps(steps, start)
+
+    def _solve_steps(self, steps: Sequence[Step], start: StepResult | None) -> list[StepResult]:
         if not steps:
             raise ParameterError("at least one step is needed")
         s = self.settings

@@ -1,0 +1,144 @@
+"""A run's result does not depend on the thread count.
+
+numba's kernels (elements, contact) write per element or per slave node and scatter serially,
+so the residual, tangent and energy must be bitwise the same with one or two threads; PARDISO
+runs single-threaded by default (its thread count changes the round-off, which on a path
+through an instability leads Newton elsewhere: femuscle.solve.linear)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+
+from femuscle.case import load_case
+from femuscle.errors import FemuscleError, ParameterError
+from femuscle.solve.newton import SolverSettings
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _evaluate_with(solver, u, t, act, n_threads: int):
+    old = numba.get_num_threads()
+    numba.set_num_threads(n_threads)
+    try:
+        R, data, k_terms, energy, jmin = solver._evaluate(u, t, act, True)
+        return R.copy(), data.copy(), None if k_terms is None else k_terms.copy(), energy, jmin
+    finally:
+        numba.set_num_threads(old)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="numba has one thread here: nothing to compare")
+def test_knee_residual_tangent_and_energy_are_bitwise_the_same_with_one_or_two_threads():
+    from femuscle.knee.assemble import assemble_knee
+    from femuscle.solve.newton import NewtonSolver
+
+    case = load_case(ROOT / "cases" / "rf_vi_knee_coarse.toml")
+    kp = assemble_knee(case)
+    solver = NewtonSolver(kp.problem, SolverSettings(progress=False, **case.solver))
+    t = 0.0
+    act = kp.problem.activation_at(t)
+    u = kp.problem.prescribed(t)
+    # the free nodes moved rigidly (attachments held): the VI 2.5 mm towards the femur (across its
+    # long axis y), the RF with it and 20 mm further towards the VI (14-15 mm apart at rest), so
+    # that a muscle-bone pair and the two-pass smoothed RF-VI pair are active
+    x0 = kp.mesh.nodes
+    rf, vi = kp.muscles["rectus_femoris"].nodes, kp.muscles["vastus_intermedius"].nodes
+
+    def unit(v):
+        return v / np.linalg.norm(v)
+
+    to_femur = kp.bones["femur"].vertices.mean(axis=0) - x0[vi].mean(axis=0)
+    to_femur[1] = 0.0
+    push = np.zeros_like(x0)
+    push[vi] = 2.5e-3 * unit(to_femur)
+    push[rf] = 2.5e-3 * unit(to_femur) + 20e-3 * unit(x0[vi].mean(axis=0) - x0[rf].mean(axis=0))
+    free = solver.free
+    u[free] += push.reshape(-1)[free]
+    x = x0 + u.reshape(-1, 3)
+    energies = {}
+    for term in kp.problem.terms:
+        term.begin_step(x, t)
+        energies[term.name] = term.evaluate(x, t)[0]
+    # not vacuous: both kinds of contact kernel have work to do
+    assert energies["vastus_intermedius/femur"] > 0.0 and energies["rectus_femoris/vastus_intermedius"] > 0.0
+    one = _evaluate_with(solver, u, t, act, 1)
+    two = _evaluate_with(solver, u, t, act, 2)
+    assert one[4] > 0.0  # no element inverted by the push
+    np.testing.assert_array_equal(one[0], two[0])
+    np.testing.assert_array_equal(one[1], two[1])
+    assert (one[2] != two[2]).nnz == 0
+    assert one[3] == two[3] and one[4] == two[4]
+
+
+def test_pardiso_solvers_keep_their_own_thread_count():
+    """Two solvers in one process with 1 and 2 threads (MKL's PARDISO setting is process-wide,
+    set before each call): no crash, and every solution within round-off of the first. (Not
+    bitwise: in the full test suite the 1-thread solver's next factorisation after the 2-thread
+    one differed by 2e-16 in 14 % of the entries, alone it did not; a run has one solver.)"""
+    pytest.importorskip("pypardiso")
+    import scipy.sparse as sp
+
+    from femuscle.solve.linear import PardisoSolver
+
+    rng = np.random.default_rng(1)
+    # a 3D Laplacian-like SPD matrix with enough fill-in for PARDISO to split the work
+    m = 15
+    lap1 = sp.diags([-np.ones(m - 1), 2.0 * np.ones(m), -np.ones(m - 1)], [-1, 0, 1])
+    eye = sp.identity(m)
+    A = (sp.kron(sp.kron(lap1, eye), eye) + sp.kron(sp.kron(eye, lap1), eye) + sp.kron(sp.kron(eye, eye), lap1))
+    A = sp.triu(A + 0.01 * sp.identity(m ** 3), format="csr")
+    b = rng.standard_normal(A.shape[0])
+    s1, s2 = PardisoSolver(threads=1), PardisoSolver(threads=2)
+    s1.factorize(A)
+    x1 = s1.solve(b)
+    s2.factorize(A)
+    x2 = s2.solve(b)
+    s1.factorize(A)
+    x1_again = s1.solve(b)
+    for x in (x1_again, x2):
+        np.testing.assert_allclose(x, x1, rtol=0, atol=1e-12 * np.abs(x1).max())
+    np.testing.assert_allclose(A @ x1 + sp.triu(A, k=1).T @ x1, b, rtol=0, atol=1e-10 * np.abs(b).max())
+
+
+def test_bad_thread_counts_are_rejected():
+    pytest.importorskip("pypardiso")
+    from femuscle.solve.linear import PardisoSolver
+
+    with pytest.raises(FemuscleError, match="PARDISO threads"):
+        PardisoSolver(threads=-1)
+    with pytest.raises(ParameterError, match="linear_threads"):
+        SolverSettings(linear_threads=-1)
+
+
+def test_blas_runs_single_threaded_during_a_solve_and_as_before_after_it():
+    """numpy's BLAS (OpenBLAS: threaded ddot above 10 000 entries) is held to one thread while
+    the solver runs -- its dot products and norms then sum in one order whatever the cores --
+    and given back afterwards."""
+    from threadpoolctl import threadpool_info
+
+    from femuscle.materials import NeoHookean
+    from femuscle.mesh.box import box_mesh
+    from femuscle.model import Model
+    from femuscle.solve.newton import NewtonSolver
+    from femuscle.solve.problem import Dirichlet, Problem, Step
+
+    def blas_threads():
+        return sorted({d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"})
+
+    before = blas_threads()
+    mesh = box_mesh(2, 2, 3, (0.01, 0.01, 0.03))
+    model = Model(mesh, {"m": NeoHookean(mu=1000.0, bulk_modulus=1e5)}, "m")
+    pb = Problem(model, dirichlet=[Dirichlet("zmin", "xyz", 0.0), Dirichlet("zmax", "z", lambda t: 0.003 * t)],
+                 activation=0.0)
+    seen = []
+
+    class Spy:
+        def on_step(self, res, solver):
+            seen.append(blas_threads())
+
+    NewtonSolver(pb, SolverSettings(progress=False), callbacks=[Spy()]).solve([Step(1.0, dt=0.5)])
+    assert len(seen) >= 2 and all(t == [1] for t in seen)
+    assert blas_threads() == before
