@@ -142,3 +142,17 @@ def test_blas_runs_single_threaded_during_a_solve_and_as_before_after_it():
     NewtonSolver(pb, SolverSettings(progress=False), callbacks=[Spy()]).solve([Step(1.0, dt=0.5)])
     assert len(seen) >= 2 and all(t == [1] for t in seen)
     assert blas_threads() == before
+
+
+def test_case_file_linear_threads_is_checked_on_load(tmp_path):
+    from femuscle.errors import CaseError
+
+    text = (ROOT / "cases" / "rf_vi_knee_coarse.toml").read_text()
+    assert "[solver]\n" in text
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("[solver]\n", "[solver]\nlinear_threads = 0\n"))
+    with pytest.raises(CaseError, match=r"solver\.linear_threads.*>= 1"):
+        load_case(bad)
+    good = tmp_path / "good.toml"
+    good.write_text(text.replace("[solver]\n", "[solver]\nlinear_threads = 2\n"))
+    assert load_case(good).solver["linear_threads"] == 2
