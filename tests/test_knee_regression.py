@@ -86,11 +86,19 @@ def test_no_node_inside_the_body_it_presses_on(run):
     state no contact node lies deeper than 0.5 mm inside the closed surface of the body it
     presses on (femuscle.contact.overlap; muscle pairs both ways). With the RF-VI pair one-pass
     (before) it failed: the VI's nodes 0.54 mm inside the RF (coarse; main job 0.64 mm, and RF
-    nodes 2.09 mm inside the VI at 100 deg)."""
+    nodes 2.09 mm inside the VI at 100 deg). Every muscle is also checked against the bones it
+    has no contact pair with (their attached nodes left out): nothing keeps a tendon out of the
+    patella but the geometry."""
+    from femuscle.case import load_case
+
     _, out = run
     s = json.loads((out / "summary.json").read_text())
-    assert set(s["overlap_m"]) == {"rectus_femoris/femur", "vastus_intermedius/femur",
-                                   "rectus_femoris/vastus_intermedius"}
+    case = load_case(out / "case.toml")
+    pairs = {f"{c.slave}/{c.master}" for c in case.contact}
+    unpaired = {f"{m.name}/{b.name} (no contact)" for m in case.muscles for b in case.bones
+                if f"{m.name}/{b.name}" not in pairs}
+    assert len(unpaired) >= 2  # the patella and the tibia for each muscle, but the femur
+    assert set(s["overlap_m"]) == pairs | unpaired
     assert s["max_overlap_m"] <= 5e-4, s["overlap_m"]
 
 

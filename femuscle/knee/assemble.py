@@ -326,7 +326,8 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
             raise CaseError(f"{path}: contact[{i}]: {exc}") from None
         excluded[label] = int(bad.size)
         terms.append(term)
-    checks = _overlap_checks(case, blocks, mesh, terms, bone_of)
+    attached = np.unique(np.concatenate([d.nodes for d in dirichlet])) if dirichlet else np.zeros(0, np.int64)
+    checks = _overlap_checks(case, blocks, mesh, terms, bone_of, attached)
 
     a_val = case.activation
     F = case.matrix_continuation
@@ -363,13 +364,23 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
                        np.concatenate(region_id), excluded, bone_of, checks)
 
 
-def _overlap_checks(case, blocks, mesh: HexMesh, terms, bone_of) -> list:
+def _overlap_checks(case, blocks, mesh: HexMesh, terms, bone_of, attached: np.ndarray) -> list:
     """Per contact pair: its slave nodes and the closed surface of the body they press on (the
     other muscle's whole boundary, or the bone), and for muscle pairs also the other way round,
-    for the geometric penetration check."""
+    for the geometric penetration check. Every muscle and bone without a contact pair between
+    them is checked as well (label "<muscle>/<bone> (no contact)"): the muscle's surface nodes,
+    but those of any attachment (``attached``: they follow their bone rigidly, and an insertion
+    may sit inside its bone by construction), against the bone -- nothing else would notice a
+    tendon that passes into the patella."""
     from femuscle.contact.overlap import PairOverlap, boundary_triangles
 
     out = []
+    paired = {(c.slave, c.master) for c in case.contact if c.kind == "rigid"}
+    for m, block in blocks.items():
+        surface_nodes = np.setdiff1d(np.unique(boundary_triangles(mesh, block.elements)), attached)
+        for bone, body in bone_of.items():
+            if (m, bone) not in paired:
+                out.append(PairOverlap(f"{m}/{bone} (no contact)", surface_nodes, body.triangles, bone=bone))
     for c, term in zip(case.contact, terms):
         label = f"{c.slave}/{c.master}"
         if c.kind == "rigid":

@@ -164,7 +164,8 @@ class KneeOutputs:
         for label, (depth, node) in out.items():
             if depth > 5e-4:
                 self.writer.on_log(f"  overlap check: {label}: node {node} lies {depth:.3e} m inside the "
-                                   "body it presses on")
+                                   + ("bone (no contact pair keeps it out)" if label.endswith("(no contact)")
+                                      else "body it presses on"))
         return out
 
     def on_step(self, res, solver=None) -> None:
