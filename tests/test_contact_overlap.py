@@ -105,8 +105,9 @@ def test_winding_numbers_of_a_distorted_block():
 
 def test_muscles_are_checked_against_the_bones_they_have_no_contact_pair_with():
     """The knee case checks each muscle also against every bone without a contact pair (the
-    patella, the tibia), its attached nodes left out: a free RF surface node moved to a point
-    inside the patella (in its pose at 60 deg) is reported as deep as trimesh puts that point."""
+    tibia; the femur and the patella have pairs), its attached nodes left out: a free RF surface
+    node moved to a point inside the tibia (in its pose at 60 deg) is reported as deep as trimesh
+    puts that point."""
     from pathlib import Path
 
     from femuscle.case import load_case
@@ -115,25 +116,26 @@ def test_muscles_are_checked_against_the_bones_they_have_no_contact_pair_with():
     kp = assemble_knee(load_case(Path(__file__).resolve().parents[1] / "cases" / "rf_vi_knee_coarse.toml"))
     checks = {c.label: c for c in kp.overlap_checks}
     for m in ("rectus_femoris", "vastus_intermedius"):
-        assert f"{m}/femur (no contact)" not in checks  # paired: checked as a pair
-        for bone in ("patella", "tibia"):
+        for bone in ("femur", "patella"):  # paired: checked as a pair
+            assert f"{m}/{bone} (no contact)" not in checks and f"{m}/{bone}" in checks
+        for bone in ("tibia",):
             c = checks[f"{m}/{bone} (no contact)"]
             assert c.bone == bone
             for body in kp.bodies.values():
                 for nodes, _ in body.regions.values():
                     assert not np.isin(nodes, c.slave_nodes).any()
     t = 61.0  # load 61: 60 deg of flexion
-    patella = kp.bones["patella"]
-    v = patella.surface_at(t)
-    tm = trimesh.Trimesh(v, patella.triangles, process=False)
+    tibia = kp.bones["tibia"]
+    v = tibia.surface_at(t)
+    tm = trimesh.Trimesh(v, tibia.triangles, process=False)
     inner = v.mean(axis=0)
     expected = float(abs(trimesh.proximity.closest_point(tm, inner[None])[1][0]))
     x = kp.mesh.nodes.copy()
-    rf = checks["rectus_femoris/patella (no contact)"]
+    rf = checks["rectus_femoris/tibia (no contact)"]
     node = int(rf.slave_nodes[len(rf.slave_nodes) // 2])
     bones = {c.bone: kp.bones[c.bone].surface_at(t) for c in kp.overlap_checks if c.bone is not None}
-    before = max_overlap(kp.overlap_checks, x, bones)["rectus_femoris/patella (no contact)"]
+    before = max_overlap(kp.overlap_checks, x, bones)["rectus_femoris/tibia (no contact)"]
     x[node] = inner
-    depth, at = max_overlap(kp.overlap_checks, x, bones)["rectus_femoris/patella (no contact)"]
+    depth, at = max_overlap(kp.overlap_checks, x, bones)["rectus_femoris/tibia (no contact)"]
     assert before[0] == 0.0 and expected > 5e-3
     assert at == node and depth == pytest.approx(expected, rel=1e-9)

@@ -94,7 +94,9 @@ def test_knee_export_xml_structure(knee):
     # attachments: node sets connected to their bodies
     rbc = {b.get("node_set"): b.findtext("rb") for b in root.iter("bc") if b.get("type") == "rigid"}
     assert rbc == {label: body for label, (_, body) in kp.attachment_labels.items()}
-    assert [c.get("type") for c in root.iter("contact")] == ["sliding-elastic"] * 3
+    # one per contact pair of the case (muscle-femur, muscle-patella, RF-VI)
+    assert [c.get("type") for c in root.iter("contact")] == ["sliding-elastic"] * len(kp.case.contact) == \
+        ["sliding-elastic"] * 5
     # femur fixed in all six dofs; patella and tibia prescribed in all six
     fixed = {r.findtext("rb"): {c.tag for c in r if c.text == "1"} for r in root.iter("rigid_bc")
              if r.get("type") == "rigid_fixed"}

@@ -37,8 +37,11 @@ def test_shipped_cases_load(name):
         assert m.fibres.template == "ruled"
     if name.startswith("rf_vi"):
         assert {m.name for m in case.muscles} == {"rectus_femoris", "vastus_intermedius"}
-        kinds = sorted(c.kind for c in case.contact)
-        assert kinds == ["deformable", "rigid", "rigid"]
+        pairs = sorted((c.slave, c.master, c.kind) for c in case.contact)
+        # muscle-femur, muscle-patella (the quadriceps tendons, since the fourteenth session) and RF-VI
+        assert pairs == [("rectus_femoris", "femur", "rigid"), ("rectus_femoris", "patella", "rigid"),
+                         ("rectus_femoris", "vastus_intermedius", "deformable"),
+                         ("vastus_intermedius", "femur", "rigid"), ("vastus_intermedius", "patella", "rigid")]
 
 
 def _edit(tmp_path, old: str, new: str) -> Path:
