@@ -40,6 +40,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 import scipy.sparse as sp
+from threadpoolctl import threadpool_limits
 
 from femuscle.errors import ConvergenceError, ParameterError
 from femuscle.fem.assembly import GrowingPattern, build_pattern, element_matvec, scatter_matrix, scatter_vector
@@ -103,7 +104,7 @@ class SolverSettings:
     relax_holds: int = 30
     linear_solver: str = "auto"
     #: PARDISO's threads. 1 makes the result independent of the thread count (femuscle.solve.linear);
-    #: more gain 10-25 % per factorisation of the default knee tangent and change the round-off
+    #: more gained 2-25 % per factorisation of the default knee tangent and change the round-off
     linear_threads: int = 1
     progress: bool = True
     #: at a converged state, "first": the first force term (in order) whose AL multipliers need
@@ -671,8 +672,6 @@ class NewtonSolver:
         with PARDISO single-threaded (setting ``linear_threads``) and numba's kernels exact for
         any thread count, a run then takes the same path whatever the machine's cores
         (tests/test_thread_independence.py)."""
-        from threadpoolctl import threadpool_limits
-
         with threadpool_limits(limits=1, user_api="blas"):
             return self._solve_steps(steps, start)
 
