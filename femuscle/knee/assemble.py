@@ -372,8 +372,6 @@ def _overlap_checks(case, blocks, mesh: HexMesh, terms, bone_of, attached: np.nd
     but those of any attachment (``attached``: they follow their bone rigidly, and an insertion
     may sit inside its bone by construction), against the bone -- nothing else would notice a
     tendon that passes into the patella."""
-    from femuscle.contact.overlap import PairOverlap, boundary_triangles
-
     out = []
     paired = {(c.slave, c.master) for c in case.contact if c.kind == "rigid"}
     for m, block in blocks.items():
