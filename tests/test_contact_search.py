@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from femuscle.contact import penalty as pk
-from femuscle.contact.search import brute_force_candidates
+from femuscle.contact.search import ball_candidates, brute_force_candidates
 from femuscle.contact.surfaces import (
     QuadSurface, RigidCylinder, RigidPlane, RigidTriSurface, boundary_faces,
 )
@@ -121,6 +121,11 @@ def test_rigid_search_matches_brute_force_in_body_frame():
     assert n_valid > 100
     assert 1 < term._search.n_rebuilds < 10
     assert term._search.tree is tree  # the bone's tree is built once (body frame)
+    # the lists leave out the ball's vertices whose normal line is out of reach (and the gaps
+    # above still match brute force over all vertices, between rebuilds as well)
+    s = term._search
+    ball_ptr, _ = ball_candidates(tree, s._ref, s.radius)
+    assert 0 < s.idx.size < 0.8 * ball_ptr[-1]
 
 
 def test_augmented_lagrangian_on_springs_closed_form():

@@ -112,6 +112,17 @@ def _wend(z):
 
 
 @nb.njit(cache=True)
+def _outside_support(u0, u1, u2, n0, n1, n2, ih2):
+    """True when u = x - v (components u0..u2, m) lies outside the tangential support of a
+    vertex with normal (n0, n1, n2) (t^2 / h^2 >= 1, t the distance from the vertex's normal line): its
+    weight in :func:`blend_gap` is 0. The same arithmetic as the first test of
+    :func:`_blend_vertex`, on scalars, so that the hot loops can skip a candidate without the
+    call (most candidates of the search ball lie outside: ~95 % on the coarse rf_vi femur)."""
+    un = u0 * n0 + u1 * n1 + u2 * n2
+    return (u0 * u0 + u1 * u1 + u2 * u2 - un * un) * ih2 >= 1.0
+
+
+@nb.njit(cache=True)
 def _blend_vertex(u, nv, cv, ih2, ir2, dw, ds, d2w, gza, gzb):
     """One vertex's local surface and weight in :func:`blend_gap` as functions of u = x - v:
     returns (w, s) and fills dw = dw/du, ds = ds/du, d2w = d2w/du2 (3,), (3,), (3, 3) (d2s is
@@ -176,6 +187,8 @@ def blend_gap(x, cand, vertices, vnormals, vcurv, h, r):
         i = cand[c]
         for k in range(3):
             u[k] = x[k] - vertices[i, k]
+        if _outside_support(u[0], u[1], u[2], vnormals[i, 0], vnormals[i, 1], vnormals[i, 2], ih2):
+            continue
         w, s = _blend_vertex(u, vnormals[i], vcurv[i], ih2, ir2, gw, gs, hw, gza, gzb)
         if w == 0.0:
             continue
@@ -224,14 +237,16 @@ def blend_pairs(xb, cand_ptr, cand_idx, vertices, vnormals, vcurv, h, r):
 
 
 @nb.njit(cache=True)
-def rotate_pairs(grad, hess, rot):
-    """Body-frame gradients/Hessians -> world frame: grad_x = R grad_X, hess_x = R H R^T."""
+def rotate_pairs(grad, hess, rot, valid):
+    """Body-frame gradients/Hessians -> world frame: grad_x = R grad_X, hess_x = R H R^T, for the
+    ``valid`` points (n,) only; the others stay zero (no pair: most slaves of a bone term)."""
     n = grad.shape[0]
-    gw = np.empty_like(grad)
-    hw = np.empty_like(hess)
+    gw = np.zeros_like(grad)
+    hw = np.zeros_like(hess)
     for i in range(n):
-        gw[i] = rot @ grad[i]
-        hw[i] = rot @ hess[i] @ rot.T
+        if valid[i]:
+            gw[i] = rot @ grad[i]
+            hw[i] = rot @ hess[i] @ rot.T
     return gw, hw
 
 
@@ -526,6 +541,9 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
                 continue
             for k in range(3):
                 u[k] = xs[k] - x[vert_nodes[vi], k]
+            if _outside_support(u[0], u[1], u[2], vnormals[vi, 0], vnormals[vi, 1], vnormals[vi, 2],
+                                ih2):
+                continue
             w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, wk[0], wk[1], wm,
                                  wk[2], wk[3])
             if w > 0.0:

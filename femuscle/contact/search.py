@@ -13,6 +13,8 @@ and only the slave points (transformed into the body frame) move.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -21,10 +23,10 @@ def ball_candidates(tree: cKDTree, points: np.ndarray, radius: float,
                     ) -> tuple[np.ndarray, np.ndarray]:
     """CSR lists (ptr (n+1,), idx) of the tree's points within ``radius`` of each of ``points``."""
     lists = tree.query_ball_point(points, radius, return_sorted=False)
-    lens = np.fromiter((len(a) for a in lists), dtype=np.int64, count=len(lists))
+    lens = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
     ptr = np.zeros(len(lists) + 1, dtype=np.int64)
     np.cumsum(lens, out=ptr[1:])
-    idx = (np.fromiter((j for a in lists for j in a), dtype=np.int64, count=int(ptr[-1]))
+    idx = (np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(ptr[-1]))
            if ptr[-1] else np.zeros(0, dtype=np.int64))
     return ptr, idx
 
@@ -44,10 +46,20 @@ class RigidSearch:
     travel allowed between rebuilds. The lists hold the vertices within reach + margin of the
     points at the last rebuild, hence every vertex within reach of the current points as long as
     no point has moved more than margin.
+
+    With ``normals`` (V, 3) and ``tangential`` (m, the blend's h) the lists also leave out the
+    vertices whose normal line is farther than tangential + margin from the point: the distance
+    to a fixed line changes no faster than the point moves, so such a vertex stays outside its
+    tangential support (weight 0) until the next rebuild. On the coarse rf_vi this keeps ~1/20 of
+    the ball's vertices.
     """
 
-    def __init__(self, vertices: np.ndarray, reach: float, margin: float) -> None:
+    def __init__(self, vertices: np.ndarray, reach: float, margin: float,
+                 normals: np.ndarray | None = None, tangential: float | None = None) -> None:
         self.tree = cKDTree(vertices)  # built once: the surface does not deform
+        self.vertices = vertices
+        self.normals = normals
+        self.tangential = tangential
         self.radius = float(reach + margin)
         self.margin = float(margin)
         self._ref: np.ndarray | None = None
@@ -61,7 +73,16 @@ class RigidSearch:
             moved = np.sqrt(np.max(np.sum((xb - self._ref) ** 2, axis=1)))
             if moved <= self.margin:
                 return False
-        self.ptr, self.idx = ball_candidates(self.tree, xb, self.radius)
+        ptr, idx = ball_candidates(self.tree, xb, self.radius)
+        if self.normals is not None and self.tangential is not None and idx.size:
+            row = np.repeat(np.arange(xb.shape[0]), np.diff(ptr))
+            u = xb[row] - self.vertices[idx]
+            un = np.einsum("ij,ij->i", u, self.normals[idx])
+            keep = np.einsum("ij,ij->i", u, u) - un * un < (self.tangential + self.margin) ** 2
+            idx = idx[keep]
+            ptr = np.zeros_like(ptr)
+            np.cumsum(np.bincount(row[keep], minlength=xb.shape[0]), out=ptr[1:])
+        self.ptr, self.idx = ptr, idx
         self._ref = xb.copy()
         self.n_rebuilds += 1
         return True

@@ -217,10 +217,21 @@ class RigidSurface:
     def __init__(self, motion: Motion | None, name: str) -> None:
         self.name = name
         self.motion = _check_motion(motion, name)
+        self._pose_cache: tuple | None = None  # (motion, time, (R, t)) of the last pose
 
     def pose(self, time: float) -> tuple[np.ndarray, np.ndarray]:
-        """Rotation R (3, 3) and translation t (3,) (m) at ``time``: x = R X + t."""
-        return _pose(self.motion, time, self.name)
+        """Rotation R (3, 3) and translation t (3,) (m) at ``time``: x = R X + t (read-only
+        arrays)."""
+        # a Newton solve evaluates every term at one time many times: the last pose is kept
+        # (motions are functions of time; the knee's interpolates its tables per call)
+        cached = self._pose_cache
+        if cached is not None and cached[0] is self.motion and cached[1] == float(time):
+            return cached[2]
+        r, t = (a.copy() for a in _pose(self.motion, time, self.name))
+        r.setflags(write=False)
+        t.setflags(write=False)
+        self._pose_cache = (self.motion, float(time), (r, t))
+        return r, t
 
     def to_body(self, x: np.ndarray, time: float) -> np.ndarray:
         """World points (n, 3) -> body-frame points (n, 3) (m)."""

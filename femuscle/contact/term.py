@@ -400,7 +400,8 @@ class RigidContact(_ContactTerm):
                     raise ParameterError(f"{name}: {lab} must be > 0, got {v}")
             self.search_radius = r
             self.smoothing_radius = h
-            self._search = RigidSearch(surface.vertices, float(np.hypot(h, r)), search_margin * r)
+            self._search = RigidSearch(surface.vertices, float(np.hypot(h, r)), search_margin * r,
+                                       normals=surface.vertex_normals, tangential=h)
 
     def _pairs(self, x: np.ndarray, time: float):
         self._time = time
@@ -417,7 +418,7 @@ class RigidContact(_ContactTerm):
             g, grad, hess, valid = pk.blend_pairs(
                 xb, self._search.ptr, self._search.idx, s.vertices, s.vertex_normals,
                 s.vertex_curvature, self.smoothing_radius, self.search_radius)
-        grad, hess = pk.rotate_pairs(grad, hess, rot)
+        grad, hess = pk.rotate_pairs(grad, hess, rot, valid)
         return [(g, grad, hess, valid, ps.slave[:, None].copy())]
 
     def _prepare(self, x: np.ndarray, time: float) -> None:
