@@ -79,8 +79,11 @@ def test_global_tangent_is_derivative_of_residual(formulation, beta):
         scatter_vector(fe, pat.edofs, out)
         return out
 
-    model.element_arrays(u, act, True)
+    fe_t, _, en_t, _ = (a.copy() for a in model.element_arrays(u, act, True))
     ke = model._ke.copy()
+    # a residual-only evaluation skips the pointwise tangent, and gives the same numbers
+    fe_r, _, en_r, _ = model.element_arrays(u, act, False)
+    assert np.array_equal(fe_r, fe_t) and np.array_equal(en_r, en_t)
     worst = 0.0
     for trial in range(6):
         d = rng.standard_normal(n)

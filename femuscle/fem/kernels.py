@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from femuscle.materials.kernels import iso_stress_tangent, volumetric
+from femuscle.materials.kernels import iso_stress, volumetric
 
 #: ``beta`` values of the two plain formulations (see element_forces)
 Q1P0 = 0.0
@@ -142,7 +142,7 @@ def element_forces(
                 jmin = J
             if J <= 0.0:
                 continue
-            W = iso_stress_tangent(kind, F, fibres[e, q], a_e, p, P, A)
+            W = iso_stress(kind, F, fibres[e, q], a_e, p, P, A, want_tangent)
             w_e += W * wq
             # spatial gradients n_a = F^-T grad0 N_a
             for a in range(8):
@@ -256,7 +256,7 @@ def gauss_point_output(x, cells, dN, wdet, vol0, kinds, params, mat_of_elem, fib
                     for jj in range(3):
                         cauchy[e, q, i, jj] = np.nan
                 continue
-            iso_stress_tangent(kind, F, a0, act[e], p, P, A)
+            iso_stress(kind, F, a0, act[e], p, P, A, False)
             pq = pbar
             if beta > 0.0:
                 U, dUq, d2U = volumetric(kind, J, p)

@@ -195,6 +195,15 @@ def iso_stress_tangent(kind: int, F: np.ndarray, a0: np.ndarray, act: float, p: 
     for the neo-Hookean). Coupled neo-Hookean: the whole energy. ``a0`` must be a unit vector;
     ``act`` is ignored by laws without activation. J <= 0 gives NaN everywhere.
     """
+    return iso_stress(kind, F, a0, act, p, P, A, True)
+
+
+@njit(cache=True)
+def iso_stress(kind: int, F: np.ndarray, a0: np.ndarray, act: float, p: np.ndarray,
+               P: np.ndarray, A: np.ndarray, tangent: bool) -> float:
+    """:func:`iso_stress_tangent` with A = dP/dF written only when ``tangent`` is true (a
+    residual-only evaluation, e.g. a line-search trial, skips the 9x9 tangent: about half the
+    element kernel's work); W and P are the same numbers either way."""
     F00 = F[0, 0]
     F01 = F[0, 1]
     F02 = F[0, 2]
@@ -309,6 +318,8 @@ def iso_stress_tangent(kind: int, F: np.ndarray, a0: np.ndarray, act: float, p: 
             d[4, r] = al4 * dI4 + be4 * dJ
             d[5, r] = al5 * dI5 + be5 * dJ
             P[i, jj] = 2.0 * q1 * F[i, jj] + q4 * dI4 + q5 * dI5 + cJ * dJ
+    if not tangent:
+        return W
 
     for r in range(9):
         i = r // 3
