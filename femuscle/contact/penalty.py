@@ -114,10 +114,10 @@ def _wend(z):
 @nb.njit(cache=True)
 def _outside_support(u0, u1, u2, n0, n1, n2, ih2):
     """True when u = x - v (components u0..u2, m) lies outside the tangential support of a
-    vertex with normal (n0, n1, n2) (t^2 / h^2 >= 1, t the distance from the vertex's normal line): its
-    weight in :func:`blend_gap` is 0. The same arithmetic as the first test of
+    vertex with normal (n0, n1, n2) (t^2 / h^2 >= 1, t the distance from the vertex's normal
+    line): its weight in :func:`blend_gap` is 0. The same arithmetic as the first test of
     :func:`_blend_vertex`, on scalars, so that the hot loops can skip a candidate without the
-    call (most candidates of the search ball lie outside: ~95 % on the coarse rf_vi femur)."""
+    call (most candidates lie outside: 87 % of the VI-femur lists of the coarse rf_vi)."""
     un = u0 * n0 + u1 * n1 + u2 * n2
     return (u0 * u0 + u1 * u1 + u2 * u2 - un * un) * ih2 >= 1.0
 

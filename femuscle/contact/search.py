@@ -50,8 +50,8 @@ class RigidSearch:
     With ``normals`` (V, 3) and ``tangential`` (m, the blend's h) the lists also leave out the
     vertices whose normal line is farther than tangential + margin from the point: the distance
     to a fixed line changes no faster than the point moves, so such a vertex stays outside its
-    tangential support (weight 0) until the next rebuild. On the coarse rf_vi this keeps ~1/20 of
-    the ball's vertices.
+    tangential support (weight 0) until the next rebuild. On the coarse rf_vi's VI-femur pair this
+    keeps a third of the ball's vertices (56 k of 165 k at the reference state).
     """
 
     def __init__(self, vertices: np.ndarray, reach: float, margin: float,
