@@ -57,7 +57,6 @@ class RigidSearch:
     def __init__(self, vertices: np.ndarray, reach: float, margin: float,
                  normals: np.ndarray | None = None, tangential: float | None = None) -> None:
         self.tree = cKDTree(vertices)  # built once: the surface does not deform
-        self.vertices = vertices
         self.normals = normals
         self.tangential = tangential
         self.radius = float(reach + margin)
@@ -76,7 +75,7 @@ class RigidSearch:
         ptr, idx = ball_candidates(self.tree, xb, self.radius)
         if self.normals is not None and self.tangential is not None and idx.size:
             row = np.repeat(np.arange(xb.shape[0]), np.diff(ptr))
-            u = xb[row] - self.vertices[idx]
+            u = xb[row] - self.tree.data[idx]
             un = np.einsum("ij,ij->i", u, self.normals[idx])
             keep = np.einsum("ij,ij->i", u, u) - un * un < (self.tangential + self.margin) ** 2
             idx = idx[keep]
