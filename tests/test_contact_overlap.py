@@ -129,7 +129,8 @@ def test_muscles_are_checked_against_the_bones_they_have_no_contact_pair_with():
     v = tibia.surface_at(t)
     tm = trimesh.Trimesh(v, tibia.triangles, process=False)
     inner = v.mean(axis=0)
-    expected = float(abs(trimesh.proximity.closest_point(tm, inner[None])[1][0]))
+    # the naive closest point (every triangle): trimesh's indexed one needs the optional rtree
+    expected = float(abs(trimesh.proximity.closest_point_naive(tm, inner[None])[1][0]))
     x = kp.mesh.nodes.copy()
     rf = checks["rectus_femoris/tibia (no contact)"]
     node = int(rf.slave_nodes[len(rf.slave_nodes) // 2])
