@@ -452,6 +452,12 @@ class DeformableContact(_ContactTerm):
     times in a step) while any normal has turned by more than ``normal_tolerance`` (rad).
     smoothing_radius (m): the blend's tangential radius h (default twice the master's mean
     facet edge).
+
+    ``second_master``: the slave side's surface as the symmetric pass's master (default: the
+    slave surface itself). It must hold every slave facet and may hold more: where a region of
+    the slave muscle is left out of contact (its nodes no slaves, e.g. a tendon), the facets of
+    the elements next to it touch its nodes and so are not in the slave surface, but the other
+    muscle still presses on them (femuscle.knee.assemble keeps them here).
     """
 
     def __init__(self, slave_surface: QuadSurface, master_surface: QuadSurface, *,
@@ -461,28 +467,35 @@ class DeformableContact(_ContactTerm):
                  facet_tolerance: float = 1e-3, al_tolerance: float | None = None,
                  al_max_iter: int = 20, smooth_master: bool = False,
                  smoothing_radius: float | None = None, normal_tolerance: float = 0.02,
-                 normal_max_updates: int = 3, name: str | None = None) -> None:
+                 normal_max_updates: int = 3, second_master: QuadSurface | None = None,
+                 name: str | None = None) -> None:
         name = name or f"contact({slave_surface.name}/{master_surface.name})"
-        for s in (slave_surface, master_surface):
+        second_master = slave_surface if second_master is None else second_master
+        for s in (slave_surface, master_surface, second_master):
             if not isinstance(s, QuadSurface):
                 raise ContactError(f"{name}: surfaces must be QuadSurface objects")
-        if slave_surface.n_nodes != master_surface.n_nodes:
+        if not slave_surface.n_nodes == master_surface.n_nodes == second_master.n_nodes:
             raise ContactError(f"{name}: slave and master surfaces must belong to the same mesh")
-        shared = np.intersect1d(
-            np.unique(np.sort(slave_surface.faces, axis=1), axis=0).view([("", np.int64)] * 4),
-            np.unique(np.sort(master_surface.faces, axis=1), axis=0).view([("", np.int64)] * 4))
+
+        def facet_keys(surf: QuadSurface) -> np.ndarray:
+            return np.unique(np.sort(surf.faces, axis=1), axis=0).view([("", np.int64)] * 4).ravel()
+
+        shared = np.intersect1d(facet_keys(second_master), facet_keys(master_surface))
         if shared.size:
             raise ContactError(
                 f"{name}: slave and master surfaces share {shared.size} facet(s): self-contact is "
                 "not supported (use two disjoint face sets)"
             )
+        if second_master is not slave_surface and np.setdiff1d(facet_keys(slave_surface),
+                                                             facet_keys(second_master)).size:
+            raise ContactError(f"{name}: second_master must hold every facet of the slave surface")
         r = (2.0 * max(slave_surface.mean_edge_length(), master_surface.mean_edge_length())
              if search_radius is None else float(search_radius))
         if not (r > 0 and np.isfinite(r)) or not (0 < search_margin and np.isfinite(search_margin)):
             raise ParameterError(f"{name}: search_radius and search_margin must be > 0")
         sides = [(slave_surface, master_surface)]
         if two_pass:
-            sides.append((master_surface, slave_surface))
+            sides.append((master_surface, second_master))
         passes = [_make_pass(s, None, penalty, penalty_scale, bulk_modulus, shear_modulus,
                              f"{name} slave {s.name!r}") for s, _ in sides]
         super().__init__(slave_surface.n_nodes, passes, al_tolerance, al_max_iter, name)
@@ -493,8 +506,10 @@ class DeformableContact(_ContactTerm):
         self._time = 0.0
         self.smooth_master = bool(smooth_master)
         if self.smooth_master:
-            h = (2.0 * max(m.mean_edge_length() for _, m in sides) if smoothing_radius is None
-                 else float(smoothing_radius))
+            # from the two muscles' own surfaces (second_master's extra facets do not change it)
+            h = (2.0 * max(m.mean_edge_length() for m in ((master_surface, slave_surface) if two_pass
+                                                          else (master_surface,)))
+                 if smoothing_radius is None else float(smoothing_radius))
             for v, lab in ((h, "smoothing_radius"), (normal_tolerance, "normal_tolerance")):
                 if not (np.isfinite(v) and v > 0):
                     raise ParameterError(f"{name}: {lab} must be > 0, got {v}")
@@ -662,7 +677,9 @@ class DeformableContact(_ContactTerm):
         return out
 
     def _force_nodes(self) -> np.ndarray:
-        return self.sides[0][0].nodes
+        # the slave muscle's nodes: with two passes its second_master's, which hold the slaves
+        # and the nodes that only its extra facets carry
+        return self.sides[-1][1].nodes if self.two_pass else self.sides[0][0].nodes
 
     @property
     def pattern_key(self) -> int:
