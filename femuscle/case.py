@@ -490,6 +490,11 @@ class ContactSpec:
     #: (femuscle.contact.term.DeformableContact smooth_master), with tangential radius (m)
     smooth_master: bool = False
     smoothing_radius_m: float | None = None
+    #: with ``exclude_regions`` and two passes: the slave muscle, as the second pass's master,
+    #: keeps the facets of the elements that border an excluded region (they carry its nodes, so
+    #: they are no slave facets), and the master muscle's nodes cannot sink into that border
+    #: (femuscle.contact.term.DeformableContact second_master; docs/knee.md)
+    keep_border_facets: bool = False
 
 
 @dataclass(frozen=True)
@@ -766,9 +771,13 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
                               "smooth blend of their vertex surfaces)")
         if hs is not None and not smooth:
             raise c.fail("smoothing_radius_m", "needs smooth_master = true")
+        border = c.get("keep_border_facets", bool, False)
+        if border and (kind == "rigid" or not two or not regions):
+            raise c.fail("keep_border_facets", "applies to a two-pass muscle-muscle pair with exclude_regions "
+                                               "(it is about the slave muscle's surface as the second pass's master)")
         c.finish()
         contacts.append(ContactSpec(slave, master, kind, ps, alt, sr, two, excl, tuple(regions),
-                                    w_range, smooth, hs))
+                                    w_range, smooth, hs, border))
 
     solver = _read_solver(top)
     out_r = top.table("output", None) or _Reader(path, {}, "output")

@@ -7,6 +7,7 @@ an attachment and contact."""
 from __future__ import annotations
 
 import math
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from femuscle.case import load_case
 from femuscle.cli import main
+from femuscle.errors import CaseError
 from femuscle.contact import QuadSurface, RigidContact, RigidTriSurface
 from femuscle.io import load_results
 from femuscle.io.febio import read_febio, run_febio
@@ -63,6 +65,22 @@ def knee(tmp_path_factory):
         assert main(["export", str(CASE), "--format", "febio", "--out", str(feb)]) == 0
     kp, bodies, contacts, times = knee_export_data(load_case(CASE))
     return feb, kp, bodies, contacts, times, read_febio(feb)
+
+
+def test_export_refuses_keep_border_facets(tmp_path):
+    """A second pass with its own master surface has no FEBio counterpart: a CaseError naming the
+    key, and nothing written."""
+    text = CASE.read_text()
+    assert text.count('exclude_regions = ["tendon"]') == 1
+    case = tmp_path / "c.toml"
+    case.write_text(text.replace('exclude_regions = ["tendon"]', 'exclude_regions = ["tendon"]\nkeep_border_facets = true'))
+    feb = tmp_path / "k.feb"
+    with pytest.raises(CaseError, match="keep_border_facets"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        knee_export_data(load_case(case))
+    with pytest.warns(UserWarning, match="matrix_continuation = 100 is not exported"):
+        assert main(["export", str(case), "--format", "febio", "--out", str(feb)]) == 2
+    assert not feb.exists()
 
 
 def test_knee_export_xml_structure(knee):

@@ -23,7 +23,7 @@ SHIPPED = ["rectus_femoris", "vastus_intermedius", "rf_vi_knee", "rf_vi_knee_see
 MATRIX_G = {"rectus_femoris": 500.0, "vastus_intermedius": 5000.0}
 
 
-@pytest.mark.parametrize("name", SHIPPED + [n + "_coarse" for n in SHIPPED])
+@pytest.mark.parametrize("name", SHIPPED + [n + "_coarse" for n in SHIPPED] + ["rf_vi_knee_fine", "rf_vi_knee_seed_fine"])
 def test_shipped_cases_load(name):
     case = load_case(CASES / f"{name}.toml")
     assert isinstance(case, KneeCase)
@@ -42,6 +42,17 @@ def test_shipped_cases_load(name):
         assert pairs == [("rectus_femoris", "femur", "rigid"), ("rectus_femoris", "patella", "rigid"),
                          ("rectus_femoris", "vastus_intermedius", "deformable"),
                          ("vastus_intermedius", "femur", "rigid"), ("vastus_intermedius", "patella", "rigid")]
+
+
+@pytest.mark.parametrize("name, at_least", [("rf_vi_knee", 4000), ("rf_vi_knee_seed", 4000), ("rf_vi_knee_fine", 7000)])
+def test_default_rf_vi_meshes_have_the_issues_size(name, at_least):
+    """The issue's default rf_vi has >= 4000 hex in total (its benchmark targets are for that
+    size); the fine variants keep the 7360-hex mesh of the sessions before the seventeenth."""
+    from femuscle.geometry.anatomy import builtin_muscle_mesh
+
+    case = load_case(CASES / f"{name}.toml")
+    n = sum(builtin_muscle_mesh(m.builtin, m.resolution).n_elements for m in case.muscles)
+    assert n >= at_least
 
 
 def _edit(tmp_path, old: str, new: str) -> Path:
@@ -248,6 +259,46 @@ def test_contact_exclude_w_range_keeps_the_rest_of_the_region(tmp_path):
             case_with(f"exclude_w_range = {bad}")
     with pytest.raises(CaseError, match=r"exclude_w_range.*needs exclude_regions"):
         case_with("exclude_w_range = [0.9, 1.0]", drop_regions=True)
+
+
+def test_keep_border_facets_gives_the_second_pass_the_border_of_the_excluded_region(tmp_path):
+    """keep_border_facets = true: the RF (slave) keeps its first pass bitwise (slaves and their
+    penalties), while the second pass's master holds the RF's facets but those of its tendon
+    elements -- the slave facets and the border facets that carry tendon nodes. On a bone pair,
+    or without exclude_regions, the key is a CaseError naming it."""
+    from femuscle.knee.assemble import assemble_knee
+
+    base = (CASES / "rf_vi_knee_coarse.toml").read_text()
+    assert base.count('exclude_regions = ["tendon"]') == 1
+
+    def pair_of(text):
+        p = tmp_path / "c.toml"
+        p.write_text(text)
+        kp = assemble_knee(load_case(p))
+        return kp, [t for t in kp.problem.terms if t.name == "rectus_femoris/vastus_intermedius"][0]
+
+    _, plain = pair_of(base)
+    kp, wide = pair_of(base.replace('exclude_regions = ["tendon"]', 'exclude_regions = ["tendon"]\nkeep_border_facets = true'))
+    assert np.array_equal(plain.passes[0].slave, wide.passes[0].slave)
+    assert np.array_equal(plain.passes[0].eps, wide.passes[0].eps)
+    assert plain.sides[1][1] is plain.sides[0][0]  # without the key: the slave surface itself
+    rf = kp.muscles["rectus_femoris"]
+    tendon_el = np.asarray(rf.mesh.element_sets["tendon"]) + rf.element_offset
+    tendon_nodes = np.unique(kp.mesh.cells[tendon_el])
+    slave_f, master_f = wide.sides[0][0], wide.sides[1][1]
+    key = lambda f: {tuple(sorted(r)) for r in f.faces.tolist()}  # noqa: E731
+    extra = key(master_f) - key(slave_f)
+    assert key(slave_f) <= key(master_f) and len(extra) > 0
+    assert all(np.isin(list(f), tendon_nodes).any() for f in extra)  # the border facets
+    assert not np.isin(master_f.elements, tendon_el).any()  # no tendon element's own facet
+    # every RF boundary facet of a non-tendon element is there
+    from femuscle.contact.surfaces import QuadSurface
+    whole = QuadSurface.from_mesh(kp.mesh, None, elements=rf.elements, name="rf")
+    assert len(key(master_f)) == int((~np.isin(whole.elements, tendon_el)).sum())
+    with pytest.raises(CaseError, match=r"keep_border_facets.*two-pass muscle-muscle pair with exclude_regions"):
+        pair_of(base.replace('exclude_regions = ["tendon"]', "keep_border_facets = true"))
+    with pytest.raises(CaseError, match=r"contact\[0\]\.keep_border_facets"):
+        pair_of(base.replace('master = "femur"', 'master = "femur"\nkeep_border_facets = true', 1))
 
 
 def test_ramp_stabilisation_absent_zero_or_set(tmp_path):

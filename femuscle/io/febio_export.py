@@ -130,6 +130,11 @@ def contact_export(term, bodies: Sequence[RigidBodyExport] = (), name: str | Non
                              float(term.search_radius), term, dropped)
     if isinstance(term, DeformableContact):
         slave, master = term.sides[0]
+        if term.two_pass and not np.array_equal(term.sides[1][1].faces, slave.faces):
+            # FEBio's two-pass sliding contact swaps the same two surfaces
+            raise CaseError(f"export to FEBio: contact {label!r}: its second pass has its own master surface "
+                            "(keep_border_facets), which FEBio's two-pass contact cannot express; export the case "
+                            "without keep_border_facets")
         return ContactExport(label, slave, master, penalty, rng, term.al_tolerance, term.al_max_iter,
                              bool(term.two_pass), float(term.search_radius), term)
     raise CaseError(f"export to FEBio: force term {type(term).__name__} ({label!r}) has no FEBio counterpart in the "

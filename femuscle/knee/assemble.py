@@ -295,8 +295,8 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
     x0 = mesh.nodes
     for i, c in enumerate(case.contact):
         label = f"{c.slave}/{c.master}"
-        slave = _without_regions(QuadSurface.from_mesh(mesh, None, elements=blocks[c.slave].elements, name=c.slave),
-                                 blocks[c.slave], c.exclude_regions, f"{path}: contact[{i}]",
+        whole = QuadSurface.from_mesh(mesh, None, elements=blocks[c.slave].elements, name=c.slave)
+        slave = _without_regions(whole, blocks[c.slave], c.exclude_regions, f"{path}: contact[{i}]",
                                  c.exclude_w_range)
         try:
             if c.kind == "rigid":
@@ -313,15 +313,22 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
                 # exclude_regions thins the slave side only: the master keeps all its facets, so
                 # that slave nodes sliding over the master's excluded region stay in contact
                 master = QuadSurface.from_mesh(mesh, None, elements=blocks[c.master].elements, name=c.master)
+                # ... and with keep_border_facets the slave muscle, as the second pass's master,
+                # loses only the excluded elements' own facets: those of the elements next to an
+                # excluded region touch its nodes (so are not in the slave surface) but bound
+                # the muscle all the same, and the other muscle must not sink into them
+                body = (_without_elements(whole, blocks[c.slave], c.exclude_regions, f"{path}: contact[{i}]",
+                                          c.exclude_w_range) if c.keep_border_facets else slave)
 
-                def make(s_, m_):
+                def make(s_, m_, b_):
                     return DeformableContact(s_, m_, two_pass=c.two_pass, bulk_modulus=K, shear_modulus=mu,
                                              penalty_scale=c.penalty_scale, search_radius=c.search_radius_m,
                                              al_tolerance=c.al_tolerance_m, smooth_master=c.smooth_master,
-                                             smoothing_radius=c.smoothing_radius_m, name=label)
+                                             smoothing_radius=c.smoothing_radius_m, second_master=b_,
+                                             name=label)
                 term, bad = _without_initial_overlap(
-                    lambda bad: make(_drop_nodes(slave, bad), _drop_nodes(master, bad)) if bad.size
-                    else make(slave, master), x0, c.exclude_initial_overlap)
+                    lambda bad: make(_drop_nodes(slave, bad), _drop_nodes(master, bad), _drop_nodes(body, bad))
+                    if bad.size else make(slave, master, body), x0, c.exclude_initial_overlap)
         except (ParameterError,) as exc:
             raise CaseError(f"{path}: contact[{i}]: {exc}") from None
         excluded[label] = int(bad.size)
@@ -430,6 +437,22 @@ def _without_regions(surface, block: "MuscleBlock", regions: tuple[str, ...], wh
     if not cut.any():
         return surface
     return _drop_nodes(surface, np.unique(surface.faces[cut]))
+
+
+def _without_elements(surface, block: "MuscleBlock", regions: tuple[str, ...], where: str,
+                      w_range: tuple[float, float] = (0.0, 1.0)):
+    """The surface without the facets of the excluded elements themselves (those of
+    :func:`_excluded_elements`): the boundary of the rest of the muscle, whose facets next to an
+    excluded region keep the region's nodes as vertices."""
+    from femuscle.contact import QuadSurface
+
+    if not regions:
+        return surface
+    keep = ~np.isin(surface.elements, _excluded_elements(block, regions, where, w_range))
+    if keep.all():
+        return surface
+    return QuadSurface(faces=surface.faces[keep], elements=surface.elements[keep], ref_nodes=surface.ref_nodes,
+                       cells=surface.cells, name=surface.name)
 
 
 def _excluded_elements(block: "MuscleBlock", regions: tuple[str, ...], where: str,
