@@ -33,8 +33,7 @@ def _surfaces():
     cut = top[np.linalg.norm(xy - centre, axis=1) < 0.3 * L]
     assert cut.size >= 1
     keep = ~np.isin(whole.faces, cut).any(axis=1)
-    thin = QuadSurface(faces=whole.faces[keep], elements=whole.elements[keep], ref_nodes=whole.ref_nodes,
-                       cells=whole.cells, name="A")
+    thin = whole.subset(keep)
     return mesh, whole, thin, b, cut
 
 

@@ -87,6 +87,15 @@ class QuadSurface:
         """Number of nodes of the whole mesh (the dof space is 3 * n_nodes)."""
         return int(self.ref_nodes.shape[0])
 
+    def subset(self, keep: np.ndarray) -> "QuadSurface":
+        """The surface of the facets where the boolean mask ``keep`` (F,) is true (itself when
+        it is true everywhere)."""
+        keep = np.asarray(keep, dtype=bool)
+        if keep.all():
+            return self
+        return QuadSurface(faces=self.faces[keep], elements=self.elements[keep], ref_nodes=self.ref_nodes,
+                           cells=self.cells, name=self.name)
+
     @classmethod
     def from_mesh(
         cls, mesh: HexMesh, face_set: str | np.ndarray | None = None,

@@ -99,7 +99,7 @@ def contact_export(term, bodies: Sequence[RigidBodyExport] = (), name: str | Non
     contact pair has one value. A RigidContact's triangulated surface must be the surface of one
     of ``bodies`` (same vertices and triangles); nodes left out of its slave set drop the facets
     that touch them."""
-    from femuscle.contact import DeformableContact, QuadSurface, RigidContact, RigidTriSurface
+    from femuscle.contact import DeformableContact, RigidContact, RigidTriSurface
 
     label = name or term.name
     eps = np.concatenate([p.eps for p in term.passes])
@@ -123,8 +123,7 @@ def contact_export(term, bodies: Sequence[RigidBodyExport] = (), name: str | Non
         s = term.slave_surface
         slave = term.passes[0].slave
         keep = np.isin(s.faces, slave).all(axis=1)
-        primary = s if keep.all() else QuadSurface(faces=s.faces[keep], elements=s.elements[keep],
-                                                   ref_nodes=s.ref_nodes, cells=s.cells, name=s.name)
+        primary = s.subset(keep)
         dropped = int(s.nodes.size - np.unique(primary.faces).size)
         return ContactExport(label, primary, body.name, penalty, rng, term.al_tolerance, term.al_max_iter, False,
                              float(term.search_radius), term, dropped)

@@ -426,33 +426,28 @@ def _initial_overlap(term, x0: np.ndarray, tol: float = 1e-4) -> np.ndarray:
     return np.flatnonzero(np.nan_to_num(g, nan=1.0) < -tol)
 
 
+def _excluded_facets(surface, block: "MuscleBlock", regions: tuple[str, ...], where: str,
+                     w_range: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
+    """Mask (F,) of the surface's facets that belong to the block's excluded elements (those of
+    :func:`_excluded_elements`)."""
+    return np.isin(surface.elements, _excluded_elements(block, regions, where, w_range))
+
+
 def _without_regions(surface, block: "MuscleBlock", regions: tuple[str, ...], where: str,
                      w_range: tuple[float, float] = (0.0, 1.0)):
     """The surface without the facets of the block's elements in the named element sets whose
     centroid's template w lies in ``w_range`` (and without the nodes those facets carry, so that
     no node of an excluded region is a slave)."""
-    if not regions:
-        return surface
-    cut = np.isin(surface.elements, _excluded_elements(block, regions, where, w_range))
-    if not cut.any():
-        return surface
-    return _drop_nodes(surface, np.unique(surface.faces[cut]))
+    cut = _excluded_facets(surface, block, regions, where, w_range)
+    return _drop_nodes(surface, np.unique(surface.faces[cut])) if cut.any() else surface
 
 
 def _without_elements(surface, block: "MuscleBlock", regions: tuple[str, ...], where: str,
                       w_range: tuple[float, float] = (0.0, 1.0)):
-    """The surface without the facets of the excluded elements themselves (those of
-    :func:`_excluded_elements`): the boundary of the rest of the muscle, whose facets next to an
-    excluded region keep the region's nodes as vertices."""
-    from femuscle.contact import QuadSurface
-
-    if not regions:
-        return surface
-    keep = ~np.isin(surface.elements, _excluded_elements(block, regions, where, w_range))
-    if keep.all():
-        return surface
-    return QuadSurface(faces=surface.faces[keep], elements=surface.elements[keep], ref_nodes=surface.ref_nodes,
-                       cells=surface.cells, name=surface.name)
+    """The surface without the facets of the excluded elements themselves: the boundary of the
+    rest of the muscle, whose facets next to an excluded region keep the region's nodes as
+    vertices."""
+    return surface.subset(~_excluded_facets(surface, block, regions, where, w_range))
 
 
 def _excluded_elements(block: "MuscleBlock", regions: tuple[str, ...], where: str,
@@ -473,10 +468,7 @@ def _excluded_elements(block: "MuscleBlock", regions: tuple[str, ...], where: st
 
 def _drop_nodes(surface, nodes: np.ndarray):
     """The surface without the facets that touch ``nodes``."""
-    from femuscle.contact import QuadSurface
-
     keep = ~np.isin(surface.faces, nodes).any(axis=1)
     if not keep.any():
         raise CaseError(f"contact surface {surface.name!r}: every facet overlaps the other body initially")
-    return QuadSurface(faces=surface.faces[keep], elements=surface.elements[keep], ref_nodes=surface.ref_nodes,
-                       cells=surface.cells, name=surface.name)
+    return surface.subset(keep)
