@@ -281,8 +281,18 @@ def test_augmented_lagrangian_stops_when_penetration_stops_falling():
     assert s["al_stalled"] == 1.0 and s["augmentations"] == 5.0
     x[x[:, 2] < 0, 2] = -1e-5
     assert not term.augment(x, 0.0)  # stays stopped for this step
+    # ... until the solver offers a new round (al_rounds = 1 per step): one update, then no more
+    assert term.al_rounds == 1
+    assert term.al_retry(x, 0.0)
+    assert "round 2" in term.last_update
+    x[x[:, 2] < 0, 2] = -2e-5
+    assert term.augment(x, 0.0)  # the round's own history: the first rise is not a stall
+    assert not term.al_retry(x, 0.0)  # not stalled
+    term.evaluate(x, 0.0)
+    assert term.step_summary()["al_rounds"] == 1.0
     term.begin_step(x, 0.0)  # the next step starts afresh
     assert term.augment(x, 0.0)
+    assert term.step_summary()["al_rounds"] == 0.0
 
 
 def _al_loop_on_springs(growth: float, k_s: float = 2e4, force: float = 1.0, tol: float = 1e-8):

@@ -440,3 +440,82 @@ def test_al_update_all_updates_every_term_in_one_pass():
     assert min(a1) >= 2 and len(p1) == sum(a1) and len(p2) == max(a2) < len(p1)
     np.testing.assert_allclose(r2.u, r1.u, rtol=0, atol=tol)
     assert r2.iterations < r1.iterations
+
+
+class _PlaneRaiser:
+    """A force term without forces whose multiplier updates raise a rigid plane: at converged
+    states it alternates between raising the plane (True: Newton again) and letting the other
+    terms update (False), ``raises`` times; raise k lifts the plane by ``rise * 2**k`` (m), so
+    that the contact's penetration grows from one of its own AL updates to the next (what another
+    term's updates can do to a contact pair in the knee cases)."""
+
+    def __init__(self, plane: RigidPlane, raises: int, rise: float) -> None:
+        self.plane, self.left, self.rise = plane, raises, rise
+        self.k = 0
+        self._turn = True
+        self.last_update = "plane raised"
+
+    def evaluate(self, x, time):
+        return 0.0, np.zeros(x.size), None
+
+    def begin_step(self, x, time):
+        pass
+
+    def augment(self, x, time):
+        if self.left == 0:
+            return False
+        self._turn = not self._turn
+        if self._turn:
+            return False
+        self.plane.point = self.plane.point + [0.0, 0.0, self.rise * 2.0**self.k]
+        self.k += 1
+        self.left -= 1
+        return True
+
+    def commit(self, x, time):
+        pass
+
+    def point_data(self, x):
+        return {}
+
+    def step_summary(self):
+        return {}
+
+
+def test_a_stalled_al_loop_gets_a_new_round_once_the_others_settle():
+    """The AL loop of a contact term stops for the step (al_stalled) when its penetration has
+    risen after al_max_rises of its updates; here the rises come from another term (the plane
+    raised between the contact's updates). Once that term has settled the contact gets a new
+    round (al_rounds = 1, the default): its penetration ends below the tolerance and the state is
+    that of a solve with the plane in its final place from the start. With al_rounds = 0 the step
+    ends stalled, deeper than the tolerance."""
+    from femuscle.solve.newton import NewtonSolver
+
+    delta = 1e-5
+    tol = 1e-3 * delta
+    rise = 1e-6
+    out = {}
+    for rounds in (0, 1):
+        pb, term = _block_on_plane(n=2, delta=delta, al_tolerance=tol, al_max_iter=20)
+        term.al_max_rises = 2
+        term.al_rounds = rounds
+        raiser = _PlaneRaiser(term.surface, raises=4, rise=rise)
+        pb.terms.insert(0, raiser)
+        msgs: list[str] = []
+        r = NewtonSolver(pb, SolverSettings(progress=False), log=msgs.append).solve([Step(1.0)])[-1]
+        assert raiser.left == 0
+        out[rounds] = (r, msgs)
+    (r0, m0), (r1, m1) = out[0], out[1]
+    assert r0.term_summary["al_stalled"] == 1.0 and r0.term_summary["al_rounds"] == 0.0
+    assert r0.term_summary["max_penetration"] > 10 * tol
+    assert r1.term_summary["al_rounds"] == 1.0
+    assert r1.term_summary["max_penetration"] <= tol
+    assert any("round 2" in m for m in m1) and not any("round 2" in m for m in m0)
+    # the reference: the plane where the raises left it, no raiser
+    lift = rise * (2.0**4 - 1.0)
+    pb, term = _block_on_plane(n=2, delta=delta, al_tolerance=tol, al_max_iter=20)
+    term.surface.point = np.array([0.0, 0.0, lift])
+    ref = solve(pb, [Step(1.0)], QUIET)[-1]
+    assert ref.term_summary["max_penetration"] <= tol
+    np.testing.assert_allclose(r1.u, ref.u, rtol=0, atol=2 * tol)
+    assert np.abs(r0.u - ref.u).max() > 10 * tol

@@ -112,6 +112,9 @@ class _ContactTerm(abc.ABC):
     al_slow_ratio: float = 0.5
     al_penalty_growth: float = 2.0
     al_penalty_max: float = 16.0
+    #: further rounds of AL updates per step for a term whose loop stalled, each started once
+    #: every other term has settled (see al_retry)
+    al_rounds: int = 1
 
     def __init__(self, n_nodes: int, passes: list[_Pass], al_tolerance: float | None,
                  al_max_iter: int, name: str) -> None:
@@ -125,6 +128,7 @@ class _ContactTerm(abc.ABC):
         self.al_max_iter = int(al_max_iter)
         self.name = name
         self._n_aug = 0
+        self._n_rounds = 0
         self._restart_al_history()
         self._summary: dict[str, float] = {}
         self._last: tuple[np.ndarray, float] | None = None
@@ -188,6 +192,7 @@ class _ContactTerm(abc.ABC):
             ps.lam = ps.lam_committed.copy()
             ps.eps = ps.eps_committed.copy()
         self._n_aug = 0
+        self._n_rounds = 0
         self._restart_al_history()
         self._prepare(self._check_x(x), time)
 
@@ -242,6 +247,25 @@ class _ContactTerm(abc.ABC):
         self._n_aug += 1
         #: why the last update was made (the solver's log shows it)
         self.last_update = f"{self.name}: AL update {self._n_aug}, penetration {pen:.3e} m"
+        return True
+
+    def al_retry(self, x: np.ndarray, time: float) -> bool:
+        """A new round of AL updates for a term whose loop stalled in this step (see augment):
+        the penetration history starts over and the update is tried again; True when it was
+        made (Newton again). The solver asks only at a converged state where no term wanted an
+        update, at most ``al_rounds`` times per step. Why: a stall is counted when the
+        penetration has not fallen since this term's last update, and in a step where another
+        term keeps updating (a smoothed muscle-muscle pair refreshing its frames) those rises can
+        be the other term's doing; once it has settled, this term's own updates may converge
+        (the seed twin's RF-femur pair at 95 deg stalled at 0.73 mm in the RF-VI snap). The
+        step summary counts the rounds (``al_rounds``)."""
+        if not self._al_stalled or self._n_rounds >= self.al_rounds:
+            return False
+        self._n_rounds += 1
+        self._restart_al_history()
+        if not self.augment(x, time):
+            return False
+        self.last_update += f" (round {self._n_rounds + 1}: the last one stalled)"
         return True
 
     def get_state(self) -> list[np.ndarray]:
@@ -316,6 +340,7 @@ class _ContactTerm(abc.ABC):
             "active_pairs": float(nact),
             "augmentations": float(self._n_aug),
             "al_stalled": float(self._al_stalled),
+            "al_rounds": float(self._n_rounds),
             # largest penalty over its base value (AL penalty growth, see augment)
             "max_penalty_growth": max((float(np.max(ps.eps / ps.eps_base)) for ps in self.passes
                                    if ps.eps.size), default=1.0),

@@ -14,7 +14,8 @@ Per increment t_n -> t_{n+1}:
    ||R_f|| <= atol.
    When a force term updates its multipliers at convergence (augmented Lagrangian contact; one
    term or all that ask, setting ``al_update``), Newton continues from there with a fresh budget
-   of ``max_iter`` iterations.
+   of ``max_iter`` iterations. When none asks, a term whose AL loop stalled in the increment may
+   start a new round (its optional ``al_retry``; contact terms: ``al_rounds``).
 4. **Failure** (a step along which every line-search trial inverts an element or, with
    ``ls_energy``, raises the energy, also after ``shift_retries`` retries with a growing diagonal
    shift of the tangent; a residual that grows by ``div_factor``; NaN; or ``max_iter`` iterations since the last multiplier update): the increment is halved and retried from u_n, up to
@@ -449,6 +450,15 @@ class NewtonSolver:
                             upd.append(term)
                             if s.al_update == "first":
                                 break
+                    if not upd:
+                        # every term settled: a term whose AL loop stalled meanwhile (perhaps
+                        # through the others' updates) gets a new round (its al_retry)
+                        for term in pb.terms:
+                            retry = getattr(term, "al_retry", None)
+                            if retry is not None and retry(x, t1):
+                                upd.append(term)
+                                if s.al_update == "first":
+                                    break
                     if upd:
                         R, data, Kt, en, jmin = self._evaluate(u, t1, act, True)
                         r_norm = float(np.linalg.norm(R[free]))
