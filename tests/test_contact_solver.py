@@ -18,6 +18,7 @@ from femuscle.model import Model
 from femuscle.solve.newton import SolverSettings, solve
 from femuscle.solve.problem import Dirichlet, Problem, Step
 
+from fem_helpers import StatelessTerm
 from test_contact_common import cylinder_patch
 
 L = 0.01  # m
@@ -442,7 +443,7 @@ def test_al_update_all_updates_every_term_in_one_pass():
     assert r2.iterations < r1.iterations
 
 
-class _PlaneRaiser:
+class _PlaneRaiser(StatelessTerm):
     """A force term without forces whose multiplier updates raise a rigid plane: at converged
     states it alternates between raising the plane (True: Newton again) and letting the other
     terms update (False), ``raises`` times; raise k lifts the plane by ``rise * 2**k`` (m), so
@@ -458,9 +459,6 @@ class _PlaneRaiser:
     def evaluate(self, x, time):
         return 0.0, np.zeros(x.size), None
 
-    def begin_step(self, x, time):
-        pass
-
     def augment(self, x, time):
         if self.left == 0:
             return False
@@ -471,15 +469,6 @@ class _PlaneRaiser:
         self.k += 1
         self.left -= 1
         return True
-
-    def commit(self, x, time):
-        pass
-
-    def point_data(self, x):
-        return {}
-
-    def step_summary(self):
-        return {}
 
 
 def test_a_stalled_al_loop_gets_a_new_round_once_the_others_settle():

@@ -443,22 +443,19 @@ class NewtonSolver:
                 if (conv_r and conv_e and conv_d) or r_norm <= atol:
                     x = self.model.mesh.nodes + u.reshape(-1, 3)
                     # the terms that updated their multipliers at this converged state: the
-                    # first that asks for it ("first"), or every one that does ("all")
+                    # first that asks for it ("first"), or every one that does ("all"); only
+                    # when every term has settled, a term whose AL loop stalled meanwhile
+                    # (perhaps through the others' updates) gets a new round (its al_retry)
                     upd = []
-                    for term in pb.terms:
-                        if term.augment(x, t1):
-                            upd.append(term)
-                            if s.al_update == "first":
-                                break
-                    if not upd:
-                        # every term settled: a term whose AL loop stalled meanwhile (perhaps
-                        # through the others' updates) gets a new round (its al_retry)
+                    for hook in ("augment", "al_retry"):
                         for term in pb.terms:
-                            retry = getattr(term, "al_retry", None)
-                            if retry is not None and retry(x, t1):
+                            ask = getattr(term, hook, None)
+                            if ask is not None and ask(x, t1):
                                 upd.append(term)
                                 if s.al_update == "first":
                                     break
+                        if upd:
+                            break
                     if upd:
                         R, data, Kt, en, jmin = self._evaluate(u, t1, act, True)
                         r_norm = float(np.linalg.norm(R[free]))
