@@ -211,3 +211,39 @@ def test_a_step_with_no_descent_is_retried_with_a_shifted_tangent(retries):
     assert not any("cut back" in m for m in msgs)
     assert any("the step again with the tangent shifted by 1e-03" in m for m in msgs)
     np.testing.assert_allclose(res.u[top, 0], d + F / k, rtol=1e-6)
+
+
+def test_a_shortened_line_search_step_keeps_the_tangent_of_the_state_it_keeps():
+    """Only the full Newton step of a line search is evaluated with its tangent; a shorter trial
+    gets the residual alone, and the tangent of the trial kept is evaluated afterwards. The state
+    returned must carry the tangent and residual of its own displacements: compared with a fresh
+    evaluation there, on a 30 % stretch + 30 degree twist in one increment (the line search
+    shortens steps there), and the solve still ends quadratically."""
+    pb = _twist_problem(NeoHookean(mu=1e4, bulk_modulus=1e6), 0.0, (0, 0, 1.0))
+    solver = NewtonSolver(pb, SolverSettings(progress=False, ls_energy=True))
+    calls = {"tangent": 0, "residual": 0}
+    kept_short = []
+    evaluate, line_search = solver._evaluate, solver._line_search
+
+    def counted(u, t, act, tangent):
+        calls["tangent" if tangent else "residual"] += 1
+        return evaluate(u, t, act, tangent)
+
+    def checked(u, du_f, R, t, act, e0):
+        u1, R1, data, Kt, jmin, step, en = line_search(u, du_f, R, t, act, e0)
+        eta = float(np.linalg.norm(step) / np.linalg.norm(du_f))
+        if eta < 1.0 - 1e-12:
+            kept_short.append(eta)
+        data = data.copy()  # the fresh evaluation below writes the same buffer
+        R2, data2, Kt2, en2, _ = evaluate(u1, t, act, True)
+        np.testing.assert_array_equal(R1, R2)
+        np.testing.assert_array_equal(data, data2)
+        assert en == en2
+        return u1, R1, data2, Kt, jmin, step, en
+
+    solver._evaluate, solver._line_search = counted, checked
+    res = solver.solve([Step(1.0), Step(2.0, dt=1.0, dt_min=1.0)])
+    assert kept_short, "the line search never shortened a step: the test does not exercise it"
+    assert calls["residual"] > 0
+    rates = _rates(res[-1].residual_history)
+    assert rates and rates[-1] >= 1.8, res[-1].residual_history

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from femuscle.materials._stack import stack_3x3, stack_8x3, stack_8x3x9, stack_9x9, stack_24, stack_24x24
 from femuscle.materials.kernels import iso_stress, volumetric
 
 #: ``beta`` values of the two plain formulations (see element_forces)
@@ -85,19 +86,24 @@ def element_forces(
         kind = kinds[m]
         p = params[m]
         a_e = act[e]
-        xe = np.empty((8, 3))
+        # per-element scratch on the stack, not the heap (see femuscle.materials._stack)
+        xe = stack_8x3()
         for a in range(8):
             for i in range(3):
                 xe[a, i] = x[cells[e, a], i]
-        F = np.empty((3, 3))
-        Finv = np.empty((3, 3))
-        P = np.empty((3, 3))
-        A = np.empty((9, 9))
-        nsp = np.empty((8, 3))
-        T = np.empty((8, 3, 9))
-        g = np.zeros((8, 3))
-        f_loc = np.zeros(24)
-        k_loc = np.zeros((24, 24))
+        F = stack_3x3()
+        Finv = stack_3x3()
+        P = stack_3x3()
+        A = stack_9x9()
+        nsp = stack_8x3()
+        T = stack_8x3x9()
+        g = stack_8x3()
+        g[:] = 0.0
+        f_loc = stack_24()
+        f_loc[:] = 0.0
+        k_loc = stack_24x24()
+        if want_tangent:
+            k_loc[:] = 0.0
         w_e = 0.0
         jmin = 1e300
         # pass 1 (Q1P0): current volume and g_a = int grad N_a dv
@@ -217,12 +223,12 @@ def gauss_point_output(x, cells, dN, wdet, vol0, kinds, params, mat_of_elem, fib
         m = mat_of_elem[e]
         kind = kinds[m]
         p = params[m]
-        F = np.empty((3, 3))
-        Finv = np.empty((3, 3))
-        P = np.empty((3, 3))
-        A = np.empty((9, 9))
+        F = stack_3x3()
+        Finv = stack_3x3()
+        P = stack_3x3()
+        A = stack_9x9()
         Js = np.empty(n_gp)
-        xe = np.empty((8, 3))
+        xe = stack_8x3()
         for a in range(8):
             for i in range(3):
                 xe[a, i] = x[cells[e, a], i]

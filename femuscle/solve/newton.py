@@ -608,7 +608,7 @@ class NewtonSolver:
         s0 = float(du_f @ R[free])
         eta = 1.0
         best_eta = None
-        last_valid = False
+        best_has_tangent = False
         # allowance for the energy's round-off (a sum over all elements and terms)
         e_tol = 1e-10 * abs(e0) + 1e-14
         armijo = s.ls_energy and s0 < 0.0
@@ -618,17 +618,20 @@ class NewtonSolver:
         for k in range(2 * s.ls_max + 1 if armijo else s.ls_max + 1):
             u_try = u.copy()
             u_try[free] += eta * du_f
-            R1, data, Kt, en, jmin = self._evaluate(u_try, t, act, True)
+            # only the full step is evaluated with its tangent (it is the one usually kept);
+            # shorter trials get the residual and energy alone (a quarter of the element work,
+            # the same numbers), and the tangent of the one kept is evaluated below
+            with_tangent = k == 0
+            R1, data, Kt, en, jmin = self._evaluate(u_try, t, act, with_tangent)
             if jmin <= 0.0 or not np.all(np.isfinite(R1[free])):
-                last_valid = False
                 eta *= 0.5
                 continue
             if armijo and en > e0 + 1e-4 * eta * s0 + e_tol:
-                last_valid, uphill = False, True
+                uphill = True
                 rises.append((eta, en - e0))
                 eta *= 0.5
                 continue
-            best_eta, last_valid = eta, True
+            best_eta, best_has_tangent = eta, with_tangent
             state = (u_try, R1, data, Kt, jmin, eta * du_f, en)
             if not s.line_search or k >= s.ls_max:
                 break
@@ -658,7 +661,7 @@ class NewtonSolver:
                 raise _NoDescent(f"no line-search trial lowers the energy (down to eta = {2.0 * eta:.1e}; "
                                  f"du.R = {s0:.3e} J, E(eta) - E(0) at eta {tail} J)")
             raise _NoDescent("every line-search trial inverts an element (J <= 0)")
-        if not last_valid:  # the arrays were overwritten by a rejected trial: rebuild them
+        if not best_has_tangent:  # a shorter trial was kept: its tangent is not evaluated yet
             u_try = u.copy()
             u_try[free] += best_eta * du_f
             R1, data, Kt, en, jmin = self._evaluate(u_try, t, act, True)
