@@ -495,6 +495,10 @@ class ContactSpec:
     #: they are no slave facets), and the master muscle's nodes cannot sink into that border
     #: (femuscle.contact.term.DeformableContact second_master; docs/knee.md)
     keep_border_facets: bool = False
+    #: smooth_master only: the master's boundary vertices (an open boundary, e.g. the hole
+    #: exclude_regions leaves) stop counting this far (m) past the boundary (default: no cut;
+    #: femuscle.contact.term.DeformableContact boundary_cut; docs/knee.md)
+    boundary_cut_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -771,13 +775,18 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
                               "smooth blend of their vertex surfaces)")
         if hs is not None and not smooth:
             raise c.fail("smoothing_radius_m", "needs smooth_master = true")
+        cut = c.get("boundary_cut_m", float, None)
+        if cut is not None and not cut > 0:
+            raise c.fail("boundary_cut_m", f"expected a positive length in m, got {cut}")
+        if cut is not None and not smooth:
+            raise c.fail("boundary_cut_m", "needs smooth_master = true")
         border = c.get("keep_border_facets", bool, False)
         if border and (kind == "rigid" or not two or not regions):
             raise c.fail("keep_border_facets", "applies to a two-pass muscle-muscle pair with exclude_regions "
                                                "(it is about the slave muscle's surface as the second pass's master)")
         c.finish()
         contacts.append(ContactSpec(slave, master, kind, ps, alt, sr, two, excl, tuple(regions),
-                                    w_range, smooth, hs, border))
+                                    w_range, smooth, hs, border, cut))
 
     solver = _read_solver(top)
     out_r = top.table("output", None) or _Reader(path, {}, "output")

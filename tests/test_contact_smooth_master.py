@@ -25,6 +25,7 @@ L = 0.01  # m
 K, MU = 1.0e6, 1.0e4  # Pa
 QUIET = SolverSettings(progress=False)
 NO_AL = np.zeros(0)  # no multipliers / penalties: the kernel's derivatives for every slave
+NO_CUT = np.zeros((0, 3))  # no boundary cut (its offsets: NO_AL)
 
 
 def _box_and_point(n=4):
@@ -50,7 +51,7 @@ def _gap(master, x, slave_id, h, slave_normal):
     sn = sn / np.linalg.norm(sn)
     g, valid, _, grad, _, pn = pk.blend_deformable_pairs(
         x, np.array([slave_id], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc, h, 2 * h,
-        NO_AL, NO_AL)
+        NO_AL, NO_AL, NO_CUT, NO_AL, 0.0)
     return g[0], grad[0, :3], bool(valid[0])
 
 
@@ -150,7 +151,7 @@ def test_kernel_fd_where_the_gap_fades_out_past_the_border():
         def kern(xx):
             g, valid, _, grad, hess, pn = pk.blend_deformable_pairs(
                 xx, np.array([s], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc, h, r,
-                NO_AL, NO_AL)
+                NO_AL, NO_AL, NO_CUT, NO_AL, 0.0)
             return g, grad, hess, valid, pn
 
         g, grad, hess, valid, pn = kern(x)

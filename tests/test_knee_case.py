@@ -77,6 +77,8 @@ BAD = [
     (("max_iter = 300", 'max_iter = 300\nstabilise_about = "previous"'), "solver.stabilise_about", "'predictor' or 'last'"),
     (('master = "femur"', 'master = "femur"\nsmooth_master = true'), "contact[0].smooth_master", "muscle-muscle contact only"),
     (('master = "femur"', 'master = "femur"\nsmoothing_radius_m = 0.01'), "contact[0].smoothing_radius_m", "muscle-muscle"),
+    (('master = "femur"', 'master = "femur"\nboundary_cut_m = 0.003'), "contact[0].boundary_cut_m", "needs smooth_master"),
+    (('master = "femur"', 'master = "femur"\nboundary_cut_m = -0.003'), "contact[0].boundary_cut_m", "positive length"),
 ]
 
 

@@ -485,7 +485,7 @@ def facing_weight(ns, nv):
 
 @nb.njit(cache=True, parallel=True)
 def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, vnormals, vcurv,
-                           h, r, lam, eps, b_fade=0.5):
+                           h, r, lam, eps, bnormals, boffsets, b_cut, b_fade=0.5):
     """Gaps of slave nodes against a deformable master smoothed by the vertex blend of
     :func:`blend_gap`, with the master vertices moving and their normals n_i and curvature
     tensors C_i held fixed (``vnormals``, ``vcurv``: computed from the master's shape at the
@@ -500,6 +500,15 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
     ``snormals`` (n, 3) and the vertex normal (both held fixed, so the factor is a constant of
     the solve): without it a slave over a master thinner than the normal reach r also blends in
     the planes of the master's far face (s ~ -thickness) and sees a spurious penetration.
+
+    Where the master has an open boundary (a hole, a cut-out region), ``bnormals`` (V, 3) holds
+    for each vertex near it the outward in-plane normal m_i of the boundary at its nearest
+    boundary vertex and ``boffsets`` (V,) its distance d_i (m) to the boundary along m_i (0 for
+    the boundary vertices; zero rows and offsets for vertices farther than h from the boundary;
+    both held fixed like the vertex normals), and ``b_cut`` > 0 (m) multiplies their weights by
+    psi_i = 1 - chi((u_i . m_i - d_i) / b_cut) (:func:`_boundary_cut`, C2): the quadrics then
+    end b_cut past the boundary instead of reaching up to the smoothing radius h past it, where
+    a slave would be pressed by a surface that is not there. b_cut = 0: no cut.
 
     slave (n,) global ids; cand_ptr/cand_idx (CSR) rows of ``vert_nodes`` (V,) (global ids of
     the master vertices) per slave. Where the weights sum to less than ``b_fade`` the gap fades
@@ -546,6 +555,8 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
                 continue
             w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, wk[0], wk[1], wm,
                                  wk[2], wk[3])
+            if w > 0.0 and b_cut > 0.0:
+                w *= _boundary_cut(u, bnormals[vi], boffsets[vi], b_cut)[0]
             if w > 0.0:
                 count[i] += 1
                 facing[c] = cf
@@ -599,6 +610,18 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
             for k in range(3):
                 u[k] = xs[k] - x[vert_nodes[vi], k]
             w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, dw, ds, d2w, gza, gzb)
+            if b_cut > 0.0:
+                psi, g1, g2 = _boundary_cut(u, bnormals[vi], boffsets[vi], b_cut)
+                if psi < 1.0:
+                    # w psi and its derivatives (psi depends on u through u . m only)
+                    mv = bnormals[vi]
+                    for k in range(3):
+                        for l in range(3):
+                            d2w[k, l] = (d2w[k, l] * psi + g1 * (dw[k] * mv[l] + mv[k] * dw[l])
+                                         + w * g2 * mv[k] * mv[l])
+                    for k in range(3):
+                        dw[k] = dw[k] * psi + w * g1 * mv[k]
+                    w *= psi
             w *= cf
             dw *= cf
             d2w *= cf
@@ -641,6 +664,21 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
         if bsum < b_fade:
             _fade_out(si, m, gg, bsum, b_fade, r, db, d2b, grad, hess)
     return g, valid, sel, grad, hess, pnodes
+
+
+@nb.njit(cache=True)
+def _boundary_cut(u, m, d, b_cut):
+    """(psi, dpsi/dz', d2psi/dz'2) of a vertex's boundary cut-off psi = 1 - chi(z),
+    z = (u.m - d) / b_cut clamped to [0, 1] (chi the C2 quintic smoothstep), z' = u.m: 1 on the
+    master's side of the boundary, 0 from b_cut past it. dpsi/du = (dpsi/dz') m,
+    d2psi/du2 = (d2psi/dz'2) m m^T."""
+    z = (u[0] * m[0] + u[1] * m[1] + u[2] * m[2] - d) / b_cut
+    if z <= 0.0:
+        return 1.0, 0.0, 0.0
+    if z >= 1.0:
+        return 0.0, 0.0, 0.0
+    chi, d1, d2 = _smoothstep5(z)
+    return 1.0 - chi, -d1 / b_cut, -d2 / (b_cut * b_cut)
 
 
 @nb.njit(cache=True)

@@ -200,6 +200,60 @@ class QuadSurface:
         edge = float(np.linalg.norm(np.roll(xf, -1, axis=1) - xf, axis=2).mean())
         return vn, vertex_curvatures(v, tris, vn, 0.5 / edge)
 
+    def boundary_frames(self, x: np.ndarray, vnormals: np.ndarray, reach: float,
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Where the surface has an open boundary: for every vertex within ``reach`` (m) of a
+        boundary vertex, the outward in-plane unit normal m of the boundary at the nearest
+        boundary vertex (n_surface_nodes, 3) and the vertex's distance to the boundary along it,
+        (v_b - v) . m (m) (n_surface_nodes,); zero rows and offsets elsewhere (a closed surface:
+        everywhere). Configuration ``x`` (N, 3), order of ``self.nodes``; ``vnormals`` from
+        :meth:`vertex_frames`. The offsets of interior vertices are clipped at 0."""
+        m = self.boundary_normals(x, vnormals)
+        off = np.zeros(m.shape[0])
+        bnd = np.flatnonzero(np.abs(m).sum(axis=1) > 0.0)
+        if bnd.size == 0:
+            return m, off
+        v = np.asarray(x[self.nodes], dtype=np.float64)
+        inner = np.setdiff1d(np.arange(v.shape[0]), bnd)
+        if inner.size:
+            d2 = ((v[inner, None, :] - v[None, bnd, :]) ** 2).sum(axis=2)
+            near = np.argmin(d2, axis=1)
+            ok = d2[np.arange(inner.size), near] < reach * reach
+            vi, vb = inner[ok], bnd[near[ok]]
+            m[vi] = m[vb]
+            off[vi] = np.maximum(np.einsum("vi,vi->v", v[vb] - v[vi], m[vb]), 0.0)
+        return m, off
+
+    def boundary_normals(self, x: np.ndarray, vnormals: np.ndarray) -> np.ndarray:
+        """(n_surface_nodes, 3) outward in-plane unit normals of the surface's open boundary at
+        its boundary vertices, in configuration ``x`` (N, 3); zero rows for interior vertices
+        (a closed surface has none). A boundary edge belongs to one facet only; its outward
+        direction is from the facet's centroid to the edge's midpoint, summed over a vertex's
+        boundary edges and projected onto the plane of its normal ``vnormals`` (from
+        :meth:`vertex_frames`)."""
+        loc = np.searchsorted(self.nodes, self.faces)  # (F, 4) local vertex ids
+        v = np.asarray(x[self.nodes], dtype=np.float64)
+        a = loc.ravel()
+        b = np.roll(loc, -1, axis=1).ravel()
+        key = np.minimum(a, b) * self.nodes.size + np.maximum(a, b)
+        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        once = cnt[inv] == 1
+        out = np.zeros_like(v)
+        if not once.any():
+            return out
+        facet = np.repeat(np.arange(loc.shape[0]), 4)[once]
+        ea, eb = a[once], b[once]
+        centroid = v[loc].mean(axis=1)
+        d = 0.5 * (v[ea] + v[eb]) - centroid[facet]
+        np.add.at(out, ea, d)
+        np.add.at(out, eb, d)
+        out -= np.einsum("vi,vi->v", out, vnormals)[:, None] * vnormals
+        nrm = np.linalg.norm(out, axis=1)
+        ok = nrm > 1e-12 * max(float(nrm.max()), 1e-300)
+        out[ok] /= nrm[ok, None]
+        out[~ok] = 0.0
+        return out
+
 
 def _check_motion(motion: Motion | None, label: str) -> Motion:
     if motion is None:

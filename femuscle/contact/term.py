@@ -483,6 +483,13 @@ class DeformableContact(_ContactTerm):
     the slave muscle is left out of contact (its nodes no slaves, e.g. a tendon), the facets of
     the elements next to it touch its nodes and so are not in the slave surface, but the other
     muscle still presses on them (femuscle.knee.assemble keeps them here).
+
+    ``boundary_cut`` (m, smoothed master only; default None: no cut): where a master surface has
+    an open boundary (the hole a left-out region leaves), the weights of the vertices within the
+    smoothing radius of it fade to zero within this distance past the boundary
+    (``blend_deformable_pairs``' b_cut, :meth:`QuadSurface.boundary_frames`); without it their
+    quadrics reach up to the smoothing radius past the boundary and press slave nodes there that
+    no facet is near ("phantom" contact, docs/knee.md).
     """
 
     def __init__(self, slave_surface: QuadSurface, master_surface: QuadSurface, *,
@@ -493,7 +500,7 @@ class DeformableContact(_ContactTerm):
                  al_max_iter: int = 20, smooth_master: bool = False,
                  smoothing_radius: float | None = None, normal_tolerance: float = 0.02,
                  normal_max_updates: int = 3, second_master: QuadSurface | None = None,
-                 name: str | None = None) -> None:
+                 boundary_cut: float | None = None, name: str | None = None) -> None:
         name = name or f"contact({slave_surface.name}/{master_surface.name})"
         second_master = slave_surface if second_master is None else second_master
         for s in (slave_surface, master_surface, second_master):
@@ -540,14 +547,19 @@ class DeformableContact(_ContactTerm):
                     raise ParameterError(f"{name}: {lab} must be > 0, got {v}")
             self.smoothing_radius = h
             self.normal_tolerance = float(normal_tolerance)
+            bc = 0.0 if boundary_cut is None else float(boundary_cut)
+            if not (np.isfinite(bc) and bc >= 0.0):
+                raise ParameterError(f"{name}: boundary_cut must be a length >= 0 in m, got {boundary_cut}")
+            self.boundary_cut = bc
             self._searches = [DeformableVertexSearch(m.nodes, ps.slave, float(np.hypot(h, r)),
                                                      search_margin * r)
                               for (s, m), ps in zip(sides, passes)]
             self.normal_max_updates = int(normal_max_updates)
             if self.normal_max_updates < 0:
                 raise ParameterError(f"{name}: normal_max_updates must be >= 0")
-            # per side: master vertex normals, curvatures and slave normals, held in a solve
-            self._frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+            # per side: master vertex normals, curvatures, slave normals and the master's
+            # boundary normals, held in a solve
+            self._frames: list[tuple[np.ndarray, ...]] | None = None
             self.n_normal_updates = 0  # over the whole run
             self._n_normal = 0  # in the current step
             self._normal_lag = 0.0
@@ -557,13 +569,18 @@ class DeformableContact(_ContactTerm):
             self._searches = [DeformableSearch(m.faces, ps.slave, r, search_margin * r)
                               for (s, m), ps in zip(sides, passes)]
 
-    def _master_frames(self, x: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Per side: master vertex normals and curvatures, and the slave nodes' normals."""
+    def _master_frames(self, x: np.ndarray) -> list[tuple[np.ndarray, ...]]:
+        """Per side: master vertex normals and curvatures, the slave nodes' normals, and the
+        master's boundary normals (zeros without ``boundary_cut``)."""
         out = []
         for (s, m), ps in zip(self.sides, self.passes):
             vn, vc = m.vertex_frames(x)
             sn, _ = s.vertex_frames(x, curvature=False)
-            out.append((vn, vc, np.ascontiguousarray(sn[np.searchsorted(s.nodes, ps.slave)])))
+            if self.boundary_cut > 0.0:
+                bn, bo = m.boundary_frames(x, vn, self.smoothing_radius)
+            else:
+                bn, bo = np.zeros((0, 3)), np.zeros(0)
+            out.append((vn, vc, np.ascontiguousarray(sn[np.searchsorted(s.nodes, ps.slave)]), bn, bo))
         return out
 
     def _pairs(self, x: np.ndarray, time: float):
@@ -598,7 +615,7 @@ class DeformableContact(_ContactTerm):
         out = []
         for k, ((s, m), ps, se) in enumerate(zip(self.sides, self.passes, self._searches)):
             se.update(x)
-            vn, vc, sn = self._frames[k]
+            vn, vc, sn, bn, bo = self._frames[k]
             if derivs == "all":
                 lam = eps = np.zeros(0)
             elif derivs == "active":
@@ -607,7 +624,7 @@ class DeformableContact(_ContactTerm):
                 lam = eps = np.zeros(ps.slave.size)
             g, valid, sel, grad, hess, pn = pk.blend_deformable_pairs(
                 x, ps.slave, sn, se.ptr, se.idx, m.nodes, vn, vc, self.smoothing_radius,
-                self.search_radius, lam, eps)
+                self.search_radius, lam, eps, bn, bo, self.boundary_cut)
             out.append((g, grad, hess, valid, pn, sel))
         return out
 
