@@ -1,6 +1,7 @@
 """Core solver benchmark: an n x n x n cube of Blemker muscle pulled along its fibres.
 
-Prints elements, dofs, numba compile/load time, seconds per assembly (residual + tangent),
+Prints elements, dofs, numba compile/load time, seconds per element-kernel call with the tangent
+and without it (residual and energy only, as in line-search trials), per assembly in the solve,
 per factorisation and per solve, Newton iterations per step and peak memory.
 
     python benchmarks/bench_core.py            # n = 10, 20, 30
@@ -59,6 +60,11 @@ def bench(n: int, linear: str, steps: int = 3) -> dict:
     for _ in range(reps):
         model.element_arrays(u, act, True)
     t_kernel = (time.perf_counter() - t0) / reps
+    model.element_arrays(u, act, False)
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        model.element_arrays(u, act, False)
+    t_residual = (time.perf_counter() - t0) / reps
     t_setup = time.perf_counter()
     solver = NewtonSolver(pb, SolverSettings(progress=False, linear_solver=linear, opt_iter=0))
     t_setup = time.perf_counter() - t_setup
@@ -71,7 +77,7 @@ def bench(n: int, linear: str, steps: int = 3) -> dict:
     return {
         "n": n, "elements": mesh.n_elements, "dofs": model.n_dofs, "free_dofs": solver.pattern.n_free,
         "nnz": solver.pattern.nnz, "linear": solver.linear.name,
-        "kernel_s": t_kernel, "assembly_s": tm["assembly"] / max(tm["n_assembly"], 1),
+        "kernel_s": t_kernel, "residual_s": t_residual, "assembly_s": tm["assembly"] / max(tm["n_assembly"], 1),
         "factor_s": tm["factorize"] / n_newton, "solve_s": tm["solve"] / n_newton,
         "iteration_s": t_total / n_newton, "setup_s": t_setup, "iters": iters, "total_s": t_total,
         "peak_mb": peak_rss_mb(),
@@ -86,7 +92,7 @@ def main() -> None:
     args = ap.parse_args()
     t_first = first_assembly_time()
     print(f"process start -> first assembly (import + numba compile or cache load): {t_first:.2f} s")
-    hdr = (f"{'n':>3} {'elements':>8} {'dofs':>7} {'nnz':>9} {'linear':>14} {'kernel s':>9} {'assembly s':>10} "
+    hdr = (f"{'n':>3} {'elements':>8} {'dofs':>7} {'nnz':>9} {'linear':>14} {'kernel s':>9} {'resid. s':>9} {'assembly s':>10} "
            f"{'factor s':>9} {'solve s':>8} {'iter s':>7} {'setup s':>7} {'iters/step':>12} {'peak MB':>8}")
     print(hdr)
     runs = [(n, args.linear) for n in args.sizes]
@@ -94,7 +100,7 @@ def main() -> None:
         runs += [(n, "pardiso-nonsym") for n in args.sizes]
     for n, lin in runs:
         r = bench(n, lin)
-        print(f"{r['n']:>3} {r['elements']:>8} {r['dofs']:>7} {r['nnz']:>9} {r['linear']:>14} {r['kernel_s']:>9.3f} "
+        print(f"{r['n']:>3} {r['elements']:>8} {r['dofs']:>7} {r['nnz']:>9} {r['linear']:>14} {r['kernel_s']:>9.3f} {r['residual_s']:>9.4f} "
               f"{r['assembly_s']:>10.3f} {r['factor_s']:>9.3f} {r['solve_s']:>8.3f} {r['iteration_s']:>7.3f} "
               f"{r['setup_s']:>7.2f} {str(r['iters']):>12} {r['peak_mb']:>8.0f}", flush=True)
 
