@@ -495,8 +495,8 @@ class ContactSpec:
     #: they are no slave facets), and the master muscle's nodes cannot sink into that border
     #: (femuscle.contact.term.DeformableContact second_master; docs/knee.md)
     keep_border_facets: bool = False
-    #: smooth_master only: the master's boundary vertices (an open boundary, e.g. the hole
-    #: exclude_regions leaves) stop counting this far (m) past the boundary (default: no cut;
+    #: smooth_master only: where the master has an open boundary (e.g. the hole exclude_regions
+    #: leaves), its vertex quadrics end this far (m) past it (default: no cut;
     #: femuscle.contact.term.DeformableContact boundary_cut; docs/knee.md)
     boundary_cut_m: float | None = None
 

@@ -102,7 +102,7 @@ def test_derivatives_are_exact_where_the_cut_is_partial():
     assert abs(energies[1] - energies[0]) > 1e-3 * energies[0]
 
 
-def test_a_closed_master_is_unchanged_and_a_negative_cut_is_refused():
+def test_a_closed_master_is_unchanged_and_bad_cuts_are_refused():
     mesh, whole, _, block, _ = _sheet_and_block()
     x = perturb(mesh.nodes, 0.004 * L, seed=2)
     out = []
@@ -115,3 +115,5 @@ def test_a_closed_master_is_unchanged_and_a_negative_cut_is_refused():
     assert np.array_equal(out[0][2].toarray(), out[1][2].toarray())
     with pytest.raises(ParameterError, match="boundary_cut"):
         _term(block, whole, -1e-3)
+    with pytest.raises(ParameterError, match="smoothed master only"):
+        DeformableContact(block, whole, two_pass=False, bulk_modulus=1e6, boundary_cut=1e-3)

@@ -502,6 +502,8 @@ class DeformableContact(_ContactTerm):
                  normal_max_updates: int = 3, second_master: QuadSurface | None = None,
                  boundary_cut: float | None = None, name: str | None = None) -> None:
         name = name or f"contact({slave_surface.name}/{master_surface.name})"
+        if boundary_cut is not None and not smooth_master:
+            raise ParameterError(f"{name}: boundary_cut applies to the smoothed master only (smooth_master=True)")
         second_master = slave_surface if second_master is None else second_master
         for s in (slave_surface, master_surface, second_master):
             if not isinstance(s, QuadSurface):
@@ -558,7 +560,7 @@ class DeformableContact(_ContactTerm):
             if self.normal_max_updates < 0:
                 raise ParameterError(f"{name}: normal_max_updates must be >= 0")
             # per side: master vertex normals, curvatures, slave normals and the master's
-            # boundary normals, held in a solve
+            # boundary frames, held in a solve
             self._frames: list[tuple[np.ndarray, ...]] | None = None
             self.n_normal_updates = 0  # over the whole run
             self._n_normal = 0  # in the current step
@@ -571,7 +573,7 @@ class DeformableContact(_ContactTerm):
 
     def _master_frames(self, x: np.ndarray) -> list[tuple[np.ndarray, ...]]:
         """Per side: master vertex normals and curvatures, the slave nodes' normals, and the
-        master's boundary normals (zeros without ``boundary_cut``)."""
+        master's boundary frames (normals, offsets; empty arrays without ``boundary_cut``)."""
         out = []
         for (s, m), ps in zip(self.sides, self.passes):
             vn, vc = m.vertex_frames(x)
