@@ -6,8 +6,9 @@ return; never return them). Used by :mod:`femuscle.materials.kernels` to hold pe
 intermediates (indexing homogeneous tuples with loop variables compiles to branch tables and was
 about 3x slower in the tangent loop) and by :mod:`femuscle.fem.kernels` for the per-element
 scratch inside its ``prange`` loop: ``np.empty`` there is a heap allocation per element through
-numba's reference-counted runtime, which cost the default knee mesh's tangent evaluation more
-than the arithmetic and kept it from scaling with threads (benchmarks/bench_core.py). In a
+numba's reference-counted runtime, which cost about a fifth of the default knee mesh's
+single-threaded tangent evaluation and, contended between threads, kept the second thread from
+helping (benchmarks/bench_kernel.py). In a
 ``prange`` body the slot is allocated once per thread's chunk and reused by every element.
 """
 
