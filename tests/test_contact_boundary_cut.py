@@ -45,6 +45,13 @@ def _term(slave, master, cut):
                              smooth_master=True, smoothing_radius=1.2 * L, boundary_cut=cut)
 
 
+def _started(slave, master, cut, x):
+    """The pair of :func:`_term`, its step begun (frames taken) at positions x."""
+    t = _term(slave, master, cut)
+    t.begin_step(x, 0.0)
+    return t
+
+
 def test_boundary_frames_of_an_open_sheet():
     mesh, whole, sheet, _, _ = _sheet_and_block()
     x = mesh.nodes
@@ -70,8 +77,7 @@ def test_nodes_past_the_boundary_are_pressed_only_without_the_cut():
     x = mesh.nodes.copy()
     gaps = {}
     for cut in (None, 0.2 * L):
-        t = _term(block, sheet, cut)
-        t.begin_step(x, 0.0)
+        t = _started(block, sheet, cut, x)
         t.evaluate(x, 0.0)
         gaps[cut] = np.asarray(t.point_data(x)["contact_gap"])[bottom]
     past = np.isclose(x[bottom, 0], 1.4 * L)
@@ -92,8 +98,7 @@ def test_derivatives_are_exact_where_the_cut_is_partial():
     x = perturb(mesh.nodes, 0.004 * L, seed=5)
     energies = []
     for cut in (None, 0.8 * L):
-        t = _term(block, sheet, cut)
-        t.begin_step(x, 0.0)
+        t = _started(block, sheet, cut, x)
         e, _, k = t.evaluate(x, 0.0)
         assert e > 0.0 and k is not None
         energies.append(e)
@@ -107,9 +112,7 @@ def test_a_closed_master_is_unchanged_and_bad_cuts_are_refused():
     x = perturb(mesh.nodes, 0.004 * L, seed=2)
     out = []
     for cut in (None, 0.2 * L):
-        t = _term(block, whole, cut)
-        t.begin_step(x, 0.0)
-        out.append(t.evaluate(x, 0.0))
+        out.append(_started(block, whole, cut, x).evaluate(x, 0.0))
     assert out[0][0] == out[1][0] > 0.0
     assert np.array_equal(out[0][1], out[1][1])
     assert np.array_equal(out[0][2].toarray(), out[1][2].toarray())

@@ -13,6 +13,8 @@ contact normal is continuous across edges).
 
 from __future__ import annotations
 
+from functools import cached_property
+
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -224,6 +226,19 @@ class QuadSurface:
             off[vi] = np.maximum(np.einsum("vi,vi->v", v[vb] - v[vi], m[vb]), 0.0)
         return m, off
 
+    @cached_property
+    def boundary_edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The open boundary's edges (those of one facet only): their two end vertices (local
+        ids, order of ``self.nodes``) and their facet, each (n_edges,); empty for a closed
+        surface. Topology only, computed once."""
+        loc = np.searchsorted(self.nodes, self.faces)  # (F, 4) local vertex ids
+        a = loc.ravel()
+        b = np.roll(loc, -1, axis=1).ravel()
+        key = np.minimum(a, b) * self.nodes.size + np.maximum(a, b)
+        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        once = cnt[inv] == 1
+        return a[once], b[once], np.repeat(np.arange(loc.shape[0]), 4)[once]
+
     def boundary_normals(self, x: np.ndarray, vnormals: np.ndarray) -> np.ndarray:
         """(n_surface_nodes, 3) outward in-plane unit normals of the surface's open boundary at
         its boundary vertices, in configuration ``x`` (N, 3); zero rows for interior vertices
@@ -231,19 +246,12 @@ class QuadSurface:
         direction is from the facet's centroid to the edge's midpoint, summed over a vertex's
         boundary edges and projected onto the plane of its normal ``vnormals`` (from
         :meth:`vertex_frames`)."""
-        loc = np.searchsorted(self.nodes, self.faces)  # (F, 4) local vertex ids
         v = np.asarray(x[self.nodes], dtype=np.float64)
-        a = loc.ravel()
-        b = np.roll(loc, -1, axis=1).ravel()
-        key = np.minimum(a, b) * self.nodes.size + np.maximum(a, b)
-        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-        once = cnt[inv] == 1
         out = np.zeros_like(v)
-        if not once.any():
+        ea, eb, facet = self.boundary_edges
+        if ea.size == 0:
             return out
-        facet = np.repeat(np.arange(loc.shape[0]), 4)[once]
-        ea, eb = a[once], b[once]
-        centroid = v[loc].mean(axis=1)
+        centroid = v[np.searchsorted(self.nodes, self.faces)].mean(axis=1)
         d = 0.5 * (v[ea] + v[eb]) - centroid[facet]
         np.add.at(out, ea, d)
         np.add.at(out, eb, d)
