@@ -3,11 +3,14 @@
 Factorises the tangent of a knee case's reference state (activation 0, load 0) with one
 :class:`femuscle.solve.linear.PardisoSolver` per thread count, alternately, and prints dofs,
 the best and median time per numerical factorisation and per solve, and the largest relative
-difference of each solution from the one-thread solution (round-off that the thread count
-changes; femuscle's default is one PARDISO thread so that a run's result does not depend on it).
+difference of each solution from the one-thread solution: 0 in femuscle's PARDISO mode (MKL's
+reproducibility mode, iparm(34) = femuscle.solve.linear.CNR_THREADS); ``--iparm34 0`` shows the
+default mode, whose round-off changes with the thread count. All inside the Newton solver's BLAS
+limit (threadpoolctl, one BLAS thread), as in a run.
 
     python benchmarks/bench_pardiso_threads.py                       # cases/rf_vi_knee.toml, 1 and 2
     python benchmarks/bench_pardiso_threads.py cases/rf_vi_knee_coarse.toml --threads 1 2 --repeat 10
+    python benchmarks/bench_pardiso_threads.py --iparm34 0           # PARDISO's default mode
 """
 
 from __future__ import annotations
@@ -17,10 +20,11 @@ import time
 import tomllib
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from femuscle.case import parse_knee_case
 from femuscle.knee.assemble import assemble_knee
-from femuscle.solve.linear import PardisoSolver
+from femuscle.solve.linear import CNR_THREADS, PardisoSolver
 from femuscle.solve.newton import NewtonSolver, SolverSettings
 
 
@@ -40,10 +44,12 @@ def main() -> None:
     ap.add_argument("case", nargs="?", default="cases/rf_vi_knee.toml")
     ap.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     ap.add_argument("--repeat", type=int, default=6)
+    ap.add_argument("--iparm34", type=int, default=CNR_THREADS, help="PARDISO iparm(34); 0: its default mode")
     args = ap.parse_args()
     A = reference_tangent(args.case)
     b = np.random.default_rng(0).standard_normal(A.shape[0])
-    solvers = {n: PardisoSolver(threads=n) for n in args.threads}
+    limit = threadpool_limits(limits=1, user_api="blas")  # as in NewtonSolver.solve
+    solvers = {n: PardisoSolver(threads=n, iparm={34: args.iparm34}) for n in args.threads}
     times = {n: ([], []) for n in args.threads}
     x = {}
     for n, lin in solvers.items():
@@ -57,7 +63,8 @@ def main() -> None:
             times[n][0].append(t1 - t0)
             times[n][1].append(time.perf_counter() - t1)
     ref = x[args.threads[0]]
-    print(f"{args.case}: {A.shape[0]} free dofs, {A.nnz} stored entries (upper triangle)")
+    limit.restore_original_limits()
+    print(f"{args.case}: {A.shape[0]} free dofs, {A.nnz} stored entries (upper triangle), iparm(34) = {args.iparm34}")
     for n in args.threads:
         tf, ts = times[n]
         diff = float(np.abs(x[n] - ref).max() / np.abs(ref).max())

@@ -49,8 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from the last converged step in --out")
     p.add_argument("--force", action="store_true", help="overwrite an existing results folder")
     p.add_argument("--threads", type=int, default=None,
-                   help="threads for numba's kernels (default: all cores); PARDISO runs single-threaded unless "
-                        "[solver] linear_threads says otherwise, so the result does not depend on N")
+                   help="threads for numba's kernels and PARDISO (default: all cores; [solver] linear_threads "
+                        "sets PARDISO's apart); the result does not depend on N")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("validate", help="check a case file without running it")

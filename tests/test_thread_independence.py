@@ -2,8 +2,9 @@
 
 numba's kernels (elements, contact) write per element or per slave node and scatter serially,
 so the residual, tangent and energy must be bitwise the same with one or two threads; PARDISO
-runs single-threaded by default (its thread count changes the round-off, which on a path
-through an instability leads Newton elsewhere: femuscle.solve.linear)."""
+runs in MKL's reproducibility mode, bitwise the same on any thread count (in its default mode the
+count changes the round-off, which on a path through an instability leads Newton elsewhere:
+femuscle.solve.linear)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from pathlib import Path
 import numba
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from femuscle.case import load_case
 from femuscle.errors import FemuscleError, ParameterError
@@ -74,10 +76,10 @@ def test_knee_residual_tangent_and_energy_are_bitwise_the_same_with_one_or_two_t
 
 
 def test_pardiso_solvers_keep_their_own_thread_count():
-    """Two solvers in one process with 1 and 2 threads (MKL's PARDISO setting is process-wide,
-    set before each call): no crash, and every solution within round-off of the first. (Not
-    bitwise: in the full test suite the 1-thread solver's next factorisation after the 2-thread
-    one differed by 2e-16 in 14 % of the entries, alone it did not; a run has one solver.)"""
+    """Two solvers in one process with 1 and 2 threads (each sets its count around its own
+    calls): no crash, and every solution bitwise the first (the reproducibility mode; in the
+    default mode, iparm(34) = 0, the 1-thread solver's next factorisation after the 2-thread one
+    differed by 2e-16 in 14 % of the entries in the full test suite)."""
     pytest.importorskip("pypardiso")
     import scipy.sparse as sp
 
@@ -99,19 +101,19 @@ def test_pardiso_solvers_keep_their_own_thread_count():
     s1.factorize(A)
     x1_again = s1.solve(b)
     for x in (x1_again, x2):
-        np.testing.assert_allclose(x, x1, rtol=0, atol=1e-12 * np.abs(x1).max())
+        np.testing.assert_array_equal(x, x1)
     np.testing.assert_allclose(A @ x1 + sp.triu(A, k=1).T @ x1, b, rtol=0, atol=1e-10 * np.abs(b).max())
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="one core: nothing to compare")
-def test_pardiso_in_its_reproducibility_mode_factors_a_knee_tangent_bitwise_alike_on_any_threads():
+def test_pardiso_factors_a_knee_tangent_bitwise_alike_on_any_threads():
     """MKL's conditional numerical reproducibility mode for PARDISO (iparm(34) > 0, a fixed
-    value; not femuscle's default, which runs PARDISO single-threaded): the coarse rf_vi tangent
-    at its reference state factorised and solved with 1, 2 and 3 threads, twice each, gives
-    bitwise the same solutions and inertia. (In the default mode, iparm(34) = 0, the solutions
-    differ in their last bits between 1 and 2 threads on this matrix here, and with 2 threads
-    from one factorisation to the next: not asserted, as that is the machine's; docs/knee.md,
-    twentieth session, says why femuscle does not use the mode yet.)"""
+    value; femuscle's default since the twenty-first session): the coarse rf_vi tangent at its
+    reference state factorised and solved with 1, 2 and 3 threads, twice each, inside the
+    solver's BLAS limit, gives bitwise the same solutions and inertia. (In the default mode,
+    iparm(34) = 0, the solutions differ in their last bits between 1 and 2 threads on this matrix
+    here, and with 2 threads from one factorisation to the next: not asserted, as that is the
+    machine's.)"""
     pytest.importorskip("pypardiso")
     from femuscle.knee.assemble import assemble_knee
     from femuscle.solve.linear import PardisoSolver
@@ -125,15 +127,75 @@ def test_pardiso_in_its_reproducibility_mode_factors_a_knee_tangent_bitwise_alik
     A = solver._matrix(data, k_terms)
     b = np.random.default_rng(2).standard_normal(A.shape[0])
 
-    def solve_with(threads, cnr):
-        s = PardisoSolver(threads=threads, iparm={34: cnr})
-        s.factorize(A)
-        return s.solve(b), s.inertia
+    def solve_with(threads):
+        s = PardisoSolver(threads=threads)
+        with threadpool_limits(limits=1, user_api="blas"):
+            s.factorize(A)
+            return s.solve(b), s.inertia
 
-    runs = [solve_with(n, 2) for n in (1, 2, 3, 1, 2, 3)]
+    runs = [solve_with(n) for n in (1, 2, 3, 1, 2, 3)]
     for x, inertia in runs[1:]:
         np.testing.assert_array_equal(x, runs[0][0])
         assert inertia == runs[0][1]
+
+
+def test_pardiso_runs_on_its_own_thread_count_under_the_solvers_blas_limit():
+    """The solver holds BLAS to one thread while it runs (threadpoolctl: mkl_set_num_threads(1)
+    for MKL). PARDISO must still get its own count inside every call -- before the twenty-first
+    session it did not (its domain count was overridden: every knee run factorised on one
+    thread) -- and MKL's count must be the limit's again after the call."""
+    pytest.importorskip("pypardiso")
+    import ctypes
+
+    import scipy.sparse as sp
+
+    from femuscle.solve.linear import PardisoSolver
+
+    A = sp.triu(sp.diags([-np.ones(199), 4.0 * np.ones(200), -np.ones(199)], [-1, 0, 1]), format="csr")
+    s = PardisoSolver(threads=3)
+    max_threads = s._ps.libmkl.MKL_Get_Max_Threads
+    max_threads.restype = ctypes.c_int
+    seen = []
+    inner = s._pardiso
+
+    def spy(phase, A_, b_):
+        seen.append((phase, max_threads()))
+        return inner(phase, A_, b_)
+
+    s._pardiso = spy
+    with threadpool_limits(limits=1, user_api="blas"):
+        assert max_threads() == 1
+        s.factorize(A)
+        x = s.solve(np.ones(200))
+        after = max_threads()
+    assert [p for p, _ in seen] == [11, 22, 33]
+    assert all(n == 3 for _, n in seen)
+    assert after == 1
+    np.testing.assert_allclose(A @ x + sp.triu(A, k=1).T @ x, 1.0, rtol=1e-12)
+
+
+def test_the_linear_solver_takes_numbas_thread_count_unless_the_case_sets_one():
+    pytest.importorskip("pypardiso")
+    from femuscle.materials import NeoHookean
+    from femuscle.mesh.box import box_mesh
+    from femuscle.model import Model
+    from femuscle.solve.newton import NewtonSolver
+    from femuscle.solve.problem import Dirichlet, Problem
+
+    mesh = box_mesh(1, 1, 2, (0.01, 0.01, 0.02))
+    model = Model(mesh, {"m": NeoHookean(mu=1000.0, bulk_modulus=1e5)}, "m")
+    pb = Problem(model, dirichlet=[Dirichlet("zmin", "xyz", 0.0)], activation=0.0)
+    old = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        assert NewtonSolver(pb, SolverSettings(progress=False, linear_solver="pardiso")).linear.threads == 1
+        if numba.config.NUMBA_NUM_THREADS >= 2:
+            numba.set_num_threads(2)
+            assert NewtonSolver(pb, SolverSettings(progress=False, linear_solver="pardiso")).linear.threads == 2
+        settings = SolverSettings(progress=False, linear_solver="pardiso", linear_threads=3)
+        assert NewtonSolver(pb, settings).linear.threads == 3
+    finally:
+        numba.set_num_threads(old)
 
 
 def test_bad_thread_counts_are_rejected():

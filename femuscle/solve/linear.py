@@ -9,18 +9,18 @@
 
 ``make_solver("auto")`` returns PARDISO when pypardiso imports and works, SciPy otherwise.
 
-PARDISO's thread count changes its round-off in its default mode (the order of its sums): 4e-11
-relative in a solution of the default knee tangent between one and two threads
-(benchmarks/bench_pardiso_threads.py). (MKL's conditional-reproducibility mode for PARDISO,
-iparm(34) > 0 fixed, makes the factorisation bitwise the same on any thread count -- pass
-``iparm={34: 2}`` -- but on the 2-core development machine a second thread did not pay inside the
-knee runs, docs/knee.md "twentieth session".) On a path through an instability (the
-knee cases' snap at 90-95 deg) that is enough to send Newton to another state, or to none, so
-:class:`PardisoSolver` runs single-threaded unless asked otherwise. With numba's kernels
-(per-element writes, serial scatter: bitwise the same for any thread count) and BLAS held to
-one thread during a solve (:meth:`femuscle.solve.newton.NewtonSolver.solve`), a run's result
-then does not depend on the machine's cores. A second PARDISO thread gained 2-25 % per
-factorisation of the 24 k-dof default knee tangent in our measurements.
+Threads and reproducibility. In its default mode PARDISO's thread count changes its round-off
+(the order of its sums: 4e-11 relative in a solution of the default knee tangent between one and
+two threads, benchmarks/bench_pardiso_threads.py), and on a path through an instability (the
+knee cases' snap at 90-95 deg) that is enough to send Newton to another state, or to none.
+:class:`PardisoSolver` therefore runs in MKL's conditional-numerical-reproducibility mode for
+PARDISO (iparm(34) = :data:`CNR_THREADS`, a fixed value): its factorisations and solutions were
+bitwise the same on 1, 2, 3 and 4 threads for every knee tangent tried
+(tests/test_thread_independence.py), so it can use the cores (55 instead of 90 ms per
+factorisation of the default knee tangent on two) and a run's result still does not depend on
+them -- with numba's kernels (per-element writes, serial scatter) and BLAS held to one thread
+during a solve (:meth:`femuscle.solve.newton.NewtonSolver.solve`). The mode's round-off differs
+from the default mode's (1e-13..1e-11 relative in those solutions); ``iparm={34: 0}`` turns it off.
 """
 
 from __future__ import annotations
@@ -30,6 +30,12 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from femuscle.errors import FemuscleError
+
+
+#: iparm(34) of :class:`PardisoSolver`: > 0 switches on MKL's reproducibility mode for PARDISO
+#: (bitwise the same result on 1-4 threads for each fixed value tried; 1 and 2 gave the same
+#: numbers, 4 and 8 others, all at the same speed on the two-core development machine)
+CNR_THREADS = 2
 
 
 class LinearSolverError(FemuscleError):
@@ -60,7 +66,8 @@ class ScipySolver:
 
 
 class PardisoSolver:
-    """MKL PARDISO, symmetric indefinite (mtype -2), upper-triangle CSR, analysis reused.
+    """MKL PARDISO, symmetric indefinite (mtype -2), upper-triangle CSR, analysis reused, in the
+    reproducibility mode (module docstring) on ``threads`` OpenMP threads.
 
     Attributes: ``inertia`` = (positive, negative) eigenvalue counts of the last factorised
     matrix (PARDISO iparm(22), iparm(23)); a negative count on a stable equilibrium branch means
@@ -93,12 +100,26 @@ class PardisoSolver:
     def _call(self, phase: int, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
         import ctypes
 
-        ps = self._ps
-        # MKL's PARDISO domain (MKL_DOMAIN_PARDISO = 4) is process-wide: set before every call, so
+        # The thread count is set thread-locally around every call (mkl_set_num_threads_local,
+        # which takes precedence over MKL's global and domain counts, and restored after it), so
         # that each solver runs all its phases with its own count (a count changed between the
-        # analysis and the factorisation of one handle crashed MKL here); the domain's count
-        # takes precedence over MKL's global one
-        ps.libmkl.MKL_Domain_Set_Num_Threads(self.threads, 4)
+        # analysis and the factorisation of one handle crashed MKL here). The PARDISO domain's
+        # count, used before the twenty-first session, did not do: the Newton solver holds BLAS to
+        # one thread (threadpoolctl calls mkl_set_num_threads(1)), and under that limit PARDISO
+        # ran single-threaded whatever its domain said -- so no knee run had ever factorised on
+        # two threads (docs/knee.md, twenty-first session).
+        local = self._ps.libmkl.MKL_Set_Num_Threads_Local
+        local.restype = ctypes.c_int
+        previous = local(ctypes.c_int(self.threads))
+        try:
+            return self._pardiso(phase, A, b)
+        finally:
+            local(ctypes.c_int(previous))
+
+    def _pardiso(self, phase: int, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+        import ctypes
+
+        ps = self._ps
         x = np.zeros_like(b)
         err = ctypes.c_int32(0)
         i32 = ctypes.POINTER(ctypes.c_int32)
@@ -141,6 +162,7 @@ class PardisoSolver:
             self._ps.iparm[9] = 8  # pivot perturbation 1e-8 (default for symmetric indefinite)
             self._ps.iparm[10] = 0  # no scaling
             self._ps.iparm[12] = 0  # no weighted matching
+            self._ps.iparm[33] = CNR_THREADS  # iparm(34): reproducible on any thread count
             self._ps.iparm[34] = 0  # one-based indices
             for k, v in self.iparm_overrides.items():
                 self._ps.iparm[k - 1] = v
@@ -182,7 +204,7 @@ class PardisoNonsymmetric:
 
 def make_solver(name: str = "auto", threads: int = 1):
     """A linear solver by name: "auto" (PARDISO if available, else SciPy), "pardiso", "scipy";
-    ``threads``: PARDISO's thread count (see the module docstring)."""
+    ``threads``: PARDISO's thread count (its result does not depend on it: module docstring)."""
     if name not in ("auto", "pardiso", "scipy", "pardiso-nonsym"):
         raise FemuscleError(f"unknown linear solver {name!r}: expected 'auto', 'pardiso' or 'scipy'")
     if name in ("auto", "pardiso"):

@@ -39,6 +39,7 @@ import time as _time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
@@ -104,9 +105,10 @@ class SolverSettings:
     relax_at_step_end: bool = True
     relax_holds: int = 30
     linear_solver: str = "auto"
-    #: PARDISO's threads. 1 makes the result independent of the thread count (femuscle.solve.linear);
-    #: more gained 2-25 % per factorisation of the default knee tangent and change the round-off
-    linear_threads: int = 1
+    #: PARDISO's threads; None: as many as numba's kernels have (the case's ``threads``,
+    #: ``--threads``, or all cores). PARDISO runs in its reproducibility mode: the result does not
+    #: depend on the count (femuscle.solve.linear)
+    linear_threads: int | None = None
     progress: bool = True
     #: at a converged state, "first": the first force term (in order) whose AL multipliers need
     #: an update updates, one term per Newton solve; "all": every such term updates at once
@@ -125,7 +127,7 @@ class SolverSettings:
                                  f"{self.stabilise_about!r}")
         if self.al_update not in ("first", "all"):
             raise ParameterError(f"solver setting al_update must be 'first' or 'all', got {self.al_update!r}")
-        if self.linear_threads < 1:
+        if self.linear_threads is not None and self.linear_threads < 1:
             raise ParameterError(f"solver setting linear_threads must be >= 1, got {self.linear_threads}")
         if self.relax_holds < 0:
             raise ParameterError(f"solver setting relax_holds must be >= 0, got {self.relax_holds}")
@@ -178,7 +180,8 @@ class NewtonSolver:
         self.settings = settings or SolverSettings()
         self.callbacks = list(callbacks)
         self._log_fn = log
-        self.linear = make_solver(self.settings.linear_solver, self.settings.linear_threads)
+        threads = self.settings.linear_threads
+        self.linear = make_solver(self.settings.linear_solver, numba.get_num_threads() if threads is None else threads)
         self.pattern = build_pattern(self.model.mesh.cells, self.model.n_nodes, problem.fixed_dofs,
                                      upper=self.linear.upper)
         self._grown = GrowingPattern(self.pattern)
@@ -698,7 +701,7 @@ class NewtonSolver:
         BLAS runs single-threaded meanwhile: the solver's dot products and norms of long vectors
         (the line search's du.R, the convergence tests) go through numpy's BLAS, whose threaded
         ddot (above 10 000 entries in OpenBLAS) sums in another order with another thread count;
-        with PARDISO single-threaded (setting ``linear_threads``) and numba's kernels exact for
+        with PARDISO in its reproducibility mode (femuscle.solve.linear) and numba's kernels exact for
         any thread count, a run then takes the same path whatever the machine's cores
         (tests/test_thread_independence.py)."""
         with threadpool_limits(limits=1, user_api="blas"):
