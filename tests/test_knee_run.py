@@ -121,9 +121,12 @@ def test_resume_continues_to_the_same_state(passive_run, tmp_path):
     n5 = len(read_pvd(out / "run.pvd"))
     assert main(["run", str(_case(tmp_path, 10.0, "c10.toml")), "--out", str(out), "--quiet", "--resume"]) == 0
     with np.load(out / "checkpoint" / "state.npz") as ck:
-        # the load parameter (1 + knee angle), not the angle, and the contact term's AL multipliers
+        # the load parameter (1 + knee angle), not the angle, and every contact term's AL
+        # multipliers (the case's pairs: femur and patella)
         assert float(ck["time"]) == pytest.approx(11.0)
-        assert int(ck["n_terms"]) == 1 and "term0_0" in ck.files
+        n_pairs = RF.read_text().count("[[contact]]")
+        assert n_pairs == 2
+        assert int(ck["n_terms"]) == n_pairs and all(f"term{i}_0" in ck.files for i in range(n_pairs))
     a = np.load(out / "checkpoint" / "state.npz")["u"]
     b = np.load(full / "checkpoint" / "state.npz")["u"]
     np.testing.assert_allclose(a, b, atol=1e-9)
