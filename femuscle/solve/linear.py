@@ -25,6 +25,8 @@ from the default mode's (1e-13..1e-11 relative in those solutions); ``iparm={34:
 
 from __future__ import annotations
 
+import ctypes
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -88,6 +90,9 @@ class PardisoSolver:
         self.iparm_overrides = dict(iparm or {})
 
         self._ps = pypardiso.PyPardisoSolver(mtype=mtype)
+        #: mkl_set_num_threads_local (returns the previous thread-local count; 0 = none set)
+        self._set_local_threads = self._ps.libmkl.MKL_Set_Num_Threads_Local
+        self._set_local_threads.restype = ctypes.c_int
         self.mtype = mtype
         self._analysed = False
         self._A = None
@@ -98,8 +103,6 @@ class PardisoSolver:
         self.n_analysis = 0
 
     def _call(self, phase: int, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
-        import ctypes
-
         # The thread count is set thread-locally around every call (mkl_set_num_threads_local,
         # which takes precedence over MKL's global and domain counts, and restored after it), so
         # that each solver runs all its phases with its own count (a count changed between the
@@ -108,17 +111,13 @@ class PardisoSolver:
         # one thread (threadpoolctl calls mkl_set_num_threads(1)), and under that limit PARDISO
         # ran single-threaded whatever its domain said -- so no knee run had ever factorised on
         # two threads (docs/knee.md, twenty-first session).
-        local = self._ps.libmkl.MKL_Set_Num_Threads_Local
-        local.restype = ctypes.c_int
-        previous = local(ctypes.c_int(self.threads))
+        previous = self._set_local_threads(ctypes.c_int(self.threads))
         try:
             return self._pardiso(phase, A, b)
         finally:
-            local(ctypes.c_int(previous))
+            self._set_local_threads(ctypes.c_int(previous))
 
     def _pardiso(self, phase: int, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
-        import ctypes
-
         ps = self._ps
         x = np.zeros_like(b)
         err = ctypes.c_int32(0)
