@@ -1,18 +1,26 @@
 """How far the seed-parameter robustness problem gets, per mesh and formulation, and why it stops.
 
     python benchmarks/robustness_seed_parameters.py [n ...]       # default: 3 4 6
+    python benchmarks/robustness_seed_parameters.py 2 4 8 --activation-only \
+        --formulations q1p0 q1p0:0.01 q1p0:0.1 full q2p1           # the pointwise-volume table
 
 For each run: the last converged load (activation ramp is load 0 -> 1, the 10 % pull 1 -> 2), the
-number of increments and cut-backs, and at the last converged state the range of pointwise J, of
-the element dilatation theta, of the fibre stretch, and the PARDISO inertia (positive, negative
+number of increments and cut-backs, and at the last converged state the range of pointwise J (all
+cells, and the share of Gauss points with |J - 1| > 1 %), of the element dilatation theta, of the
+fibre stretch, the force on the fixed end (N), and the PARDISO inertia (positive, negative
 eigenvalues of the tangent: a negative count means the equilibrium has become unstable).
+Formulations: ``q1p0``, ``full``, ``q2p1`` (macro elements of 2x2x2 cells, n even), and
+``q1p0:BETA`` (Q1P0 with the pointwise volumetric weight ``volumetric_stabilisation = BETA``).
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
@@ -22,30 +30,44 @@ from femuscle.solve.newton import NewtonSolver, SolverSettings  # noqa: E402
 from robustness_case import STEPS, robustness_problem  # noqa: E402
 
 
-def run(n: int, formulation: str, max_iter: int) -> None:
-    pb = robustness_problem(n, formulation)
+def run(n: int, formulation: str, max_iter: int, activation_only: bool) -> None:
+    form, _, beta = formulation.partition(":")
+    pb = robustness_problem(n, form, beta=float(beta or 0.0))
     lines: list[str] = []
     s = NewtonSolver(pb, SolverSettings(progress=False, max_iter=max_iter), log=lines.append)
     t0 = time.perf_counter()
     status = "converged"
     try:
-        s.solve(STEPS)
+        s.solve(STEPS[:1] if activation_only else STEPS)
     except ConvergenceError as exc:
         status = f"stopped: {exc}"
     r = s.results[-1]
     g = r.gauss
     cut = sum("cut back" in ln for ln in lines)
-    print(f"n={n} ({pb.model.mesh.n_elements} el) {formulation:5s} max_iter={max_iter}: last load {r.time:.4f} "
-          f"(activation {r.activation.max():.3f}), {len(s.results) - 1} increments, {cut} cut-backs, "
-          f"{time.perf_counter() - t0:.0f} s")
-    print(f"    J [{g['J'].min():.3f}, {g['J'].max():.3f}]  theta [{g['theta'].min():.4f}, {g['theta'].max():.4f}]  "
-          f"fibre stretch [{g['fibre_stretch'].min():.3f}, {g['fibre_stretch'].max():.3f}]  inertia {r.inertia}")
+    its = sum(x.iterations for x in s.results)
+    off = 100.0 * float((np.abs(g["J"] - 1.0) > 0.01).mean())
+    print(f"n={n} ({pb.model.mesh.n_elements} el, {pb.model.n_dofs} dofs) {formulation:9s} max_iter={max_iter}: "
+          f"last load {r.time:.4f} (activation {r.activation.max():.3f}), {len(s.results) - 1} increments, "
+          f"{its} iterations, {cut} cut-backs, {time.perf_counter() - t0:.1f} s")
+    print(f"    J [{g['J'].min():.3f}, {g['J'].max():.3f}] (|J-1| > 1 % at {off:.1f} % of Gauss points)  "
+          f"theta [{g['theta'].min():.4f}, {g['theta'].max():.4f}]  fibre stretch [{g['fibre_stretch'].min():.3f}, "
+          f"{g['fibre_stretch'].max():.3f}]  fixed-end force {np.linalg.norm(r.reactions['zmin']):.3f} N  inertia {r.inertia}")
     print(f"    {status[:200]}")
 
 
 if __name__ == "__main__":
-    sizes = [int(a) for a in sys.argv[1:]] or [3, 4, 6]
-    for n in sizes:
-        for form in ("q1p0", "full"):
-            run(n, form, 25)
-        run(n, "q1p0", 60)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sizes", type=int, nargs="*", default=[3, 4, 6], help="cells across (4n along)")
+    ap.add_argument("--formulations", nargs="+", default=None,
+                    help="default: q1p0 and full with max_iter 25, then q1p0 with 60")
+    ap.add_argument("--max-iter", type=int, default=25)
+    ap.add_argument("--activation-only", action="store_true", help="stop after the activation ramp (load 1)")
+    args = ap.parse_args()
+    for n in args.sizes:
+        if args.formulations is None:
+            for form in ("q1p0", "full"):
+                run(n, form, 25, args.activation_only)
+            run(n, "q1p0", 60, args.activation_only)
+        else:
+            for form in args.formulations:
+                run(n, form, args.max_iter, args.activation_only)

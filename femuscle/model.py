@@ -13,12 +13,13 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from femuscle.errors import MeshQualityError, ParameterError
-from femuscle.fem import hex8
+from femuscle.fem import hex8, hex27
 from femuscle.fem.kernels import FULL, Q1P0, element_forces, gauss_point_output
+from femuscle.fem.kernels_q2p1 import element_forces_q2p1, gauss_point_output_q2p1
 from femuscle.materials.kernels import bulk_modulus
 from femuscle.mesh.hexmesh import HexMesh
 
-FORMULATIONS = {"q1p0": Q1P0, "full": FULL}
+FORMULATIONS = {"q1p0": Q1P0, "full": FULL, "q2p1": -1.0}
 
 
 class Model:
@@ -33,7 +34,11 @@ class Model:
         ``{element_set_name: material_name}`` (elements in no set get the first material), or a
         single material name for all elements.
     fibres: unit reference fibre direction(s): (3,), (E, 3) or (E, G, 3) per Gauss point.
-    formulation: "q1p0" (mean dilatation, default) or "full" (plain displacement, full integration).
+    formulation: "q1p0" (mean dilatation, default), "full" (plain displacement, full integration)
+        or "q2p1" (triquadratic macro elements of 2 x 2 x 2 hex8 cells with a discontinuous linear
+        pressure, femuscle.fem.kernels_q2p1; needs ``macro_elements``).
+    macro_elements: for "q2p1", (E27, 8) hex8 cell numbers of each macro element in sub-cell order
+        (femuscle.fem.hex27; ``hex27.box_groups`` for box meshes). Every cell in exactly one.
     volumetric_stabilisation: beta in [0, 1) for "q1p0": the volumetric energy becomes
         (1 - beta) V_e U(theta) + beta int U(J) dV. 0 (default) is the plain mean-dilatation element;
         a small beta penalises the intra-element volume modes that soft laws with an active fibre
@@ -50,6 +55,7 @@ class Model:
         formulation: str = "q1p0",
         quadrature_order: int = 2,
         volumetric_stabilisation: float = 0.0,
+        macro_elements: np.ndarray | None = None,
     ) -> None:
         if formulation not in FORMULATIONS:
             raise ParameterError(f"unknown formulation {formulation!r}: expected one of {sorted(FORMULATIONS)}")
@@ -87,10 +93,18 @@ class Model:
         self.vol0 = self.wdet.sum(axis=1)
         self.fibres = self._fibres(fibres, n_el, self.dN.shape[1])
         n_gp = self.dN.shape[1]
-        self._fe = np.zeros((n_el, 24))
-        self._ke = np.zeros((n_el, 24, 24))
-        self._energy = np.zeros(n_el)
-        self._minj = np.zeros(n_el)
+        #: connectivity of the elements the kernels integrate: the hex8 cells, or (q2p1) the
+        #: 27 nodes of each macro element; the sparse pattern and the element arrays follow it
+        self.element_cells = mesh.cells
+        if formulation == "q2p1":
+            self._setup_q2p1(macro_elements, quadrature_order)
+        elif macro_elements is not None:
+            raise ParameterError("macro_elements applies to the q2p1 formulation only")
+        n_int, n_dof_el = self.element_cells.shape[0], 3 * self.element_cells.shape[1]
+        self._fe = np.zeros((n_int, n_dof_el))
+        self._ke = np.zeros((n_int, n_dof_el, n_dof_el))
+        self._energy = np.zeros(n_int)
+        self._minj = np.zeros(n_int)
         self.n_gauss = n_gp
         # Round-off level of nodal forces (N): stresses carry relative noise ~eps * K; a node
         # collects it over about one element face; the residual norm adds it over sqrt(N) nodes.
@@ -99,6 +113,32 @@ class Model:
         self.force_roundoff = 100.0 * np.finfo(float).eps * k_max * face * np.sqrt(mesh.n_nodes)
 
     # -- set-up helpers -------------------------------------------------------------------
+    def _setup_q2p1(self, macro_elements, quadrature_order: int) -> None:
+        if macro_elements is None:
+            raise ParameterError("the q2p1 formulation needs macro_elements: (E27, 8) hex8 cells per macro element")
+        if quadrature_order != 2:
+            raise ParameterError("the q2p1 formulation integrates each sub-cell with the 2x2x2 rule (quadrature_order 2)")
+        sub = np.ascontiguousarray(macro_elements, dtype=np.int64)
+        cells27 = hex27.macro_cells(self.mesh, sub)
+        count = np.bincount(sub.ravel(), minlength=self.mesh.n_elements)
+        if (count != 1).any():
+            c = int(np.flatnonzero(count != 1)[0])
+            raise ParameterError(
+                f"q2p1: every hex8 cell must be in exactly one macro element; cell {c} is in {count[c]}"
+            )
+        dn, det, wdet, phi, minv = hex27.reference_data(self.mesh.nodes, cells27)
+        bad = np.flatnonzero((det <= 0).any(axis=1))
+        if bad.size:
+            e = int(bad[0])
+            c = self.mesh.nodes[cells27[e]].mean(axis=0)
+            raise MeshQualityError(
+                f"{bad.size} macro element(s) inverted in the quadratic reference map; first: element {e} "
+                f"at ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) m (min detJ {det[e].min():.3g})"
+            )
+        self.macro_sub = sub
+        self.element_cells = cells27
+        self.q2_dN, self.q2_wdet, self.q2_phi, self.q2_minv = dn, wdet, phi, minv
+
     def _element_materials(self, spec, n_el: int) -> np.ndarray:
         if spec is None:
             return np.zeros(n_el, dtype=np.int64)
@@ -145,10 +185,18 @@ class Model:
         return 3 * self.mesh.n_nodes
 
     def element_arrays(self, u: np.ndarray, activation: np.ndarray, tangent: bool = True):
-        """Element internal forces (E, 24) (N), tangents (E, 24, 24) (N/m), energies (E,) (J) and
-        smallest Gauss-point J (E,) for displacements ``u`` (N, 3) (m). Arrays are reused between
+        """Element internal forces (E, d) (N), tangents (E, d, d) (N/m), energies (E,) (J) and
+        smallest Gauss-point J (E,) of the integrated elements (``element_cells``: hex8, d = 24;
+        q2p1 macro elements, d = 81) for displacements ``u`` (N, 3) (m). Arrays are reused between
         calls: copy them if you keep them."""
         x = self.mesh.nodes + u.reshape(-1, 3)
+        if self.formulation == "q2p1":
+            element_forces_q2p1(
+                x, self.element_cells, self.macro_sub, self.q2_dN, self.q2_wdet, self.q2_phi, self.q2_minv,
+                self.kinds, self.params, self.mat_of_elem, self.fibres, activation, tangent,
+                self._fe, self._ke, self._energy, self._minj,
+            )
+            return self._fe, self._ke, self._energy, self._minj
         element_forces(
             x, self.mesh.cells, self.dN, self.wdet, self.vol0, self.kinds, self.params, self.mat_of_elem,
             self.fibres, activation, self.formulation_code, tangent, self._fe, self._ke, self._energy, self._minj,
@@ -167,6 +215,14 @@ class Model:
             "theta": np.zeros(n_el),
         }
         x = self.mesh.nodes + u.reshape(-1, 3)
+        if self.formulation == "q2p1":
+            out["theta_h"] = np.zeros((n_el, n_gp))
+            gauss_point_output_q2p1(
+                x, self.element_cells, self.macro_sub, self.q2_dN, self.q2_wdet, self.q2_phi, self.q2_minv,
+                self.kinds, self.params, self.mat_of_elem, self.fibres, activation, out["cauchy_stress"],
+                out["J"], out["fibre_stretch"], out["fibre_direction_current"], out["theta"], out["theta_h"],
+            )
+            return out
         gauss_point_output(
             x, self.mesh.cells, self.dN, self.wdet, self.vol0, self.kinds, self.params, self.mat_of_elem,
             self.fibres, activation, self.formulation_code, out["cauchy_stress"], out["J"], out["fibre_stretch"],

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from femuscle.fem import hex27
 from femuscle.materials import BlemkerMuscle, BlemkerTendon
 from femuscle.mesh.box import box_mesh
 from femuscle.model import Model
@@ -23,9 +24,11 @@ def robustness_problem(n: int, formulation: str = "q1p0", angle_deg: float = 20.
     ang = math.radians(angle_deg)
     fib = np.tile([math.sin(ang), 0.0, math.cos(ang)], (mesh.n_elements, 1))
     fib[mesh.element_sets["tendon"]] = [0.0, 0.0, 1.0]
+    # q2p1: macro elements of 2 x 2 x 2 cells (n even)
+    macro = hex27.box_groups(n, n, 4 * n) if formulation == "q2p1" else None
     model = Model(mesh, {"muscle": BlemkerMuscle(G1=500.0, G2=500.0), "tendon": BlemkerTendon()},
                   {"tendon": "tendon"}, fibres=fib, formulation=formulation,
-                  volumetric_stabilisation=beta)
+                  volumetric_stabilisation=beta, macro_elements=macro)
     return Problem(
         model,
         dirichlet=[Dirichlet("zmin", "xyz", 0.0),

@@ -19,9 +19,9 @@ class SparsePattern:
     """CSR pattern over the free dofs plus the scatter map of every element entry.
 
     indptr, indices: CSR structure (n_free x n_free), int32 and sorted.
-    position: (E, 24, 24) int64 index into the CSR data, or -1 for entries not stored (prescribed
+    position: (E, d, d) int64 (d = 3 x nodes per element: 24 for hex8) index into the CSR data, or -1 for entries not stored (prescribed
     dofs, or the lower triangle when ``upper``).
-    edofs: (E, 24) global dof numbers; free_index: (n_dof,) free number of each dof or -1.
+    edofs: (E, d) global dof numbers; free_index: (n_dof,) free number of each dof or -1.
     """
 
     indptr: np.ndarray
@@ -44,12 +44,13 @@ class SparsePattern:
 
 
 def element_dofs(cells: np.ndarray) -> np.ndarray:
-    """(E, 24) global dofs, node-major (dof = 3*node + i)."""
-    return (3 * cells[:, :, None] + np.arange(3)[None, None, :]).reshape(cells.shape[0], 24)
+    """(E, 3 n) global dofs of elements with n nodes each, node-major (dof = 3*node + i)."""
+    return (3 * cells[:, :, None] + np.arange(3)[None, None, :]).reshape(cells.shape[0], 3 * cells.shape[1])
 
 
 def build_pattern(cells: np.ndarray, n_nodes: int, fixed_dofs: np.ndarray, upper: bool) -> SparsePattern:
-    """The CSR pattern over free dofs for hex8 connectivity ``cells`` (computed once per model).
+    """The CSR pattern over free dofs for element connectivity ``cells`` (E, n) (hex8: n = 8;
+    Q2P1 macro elements: n = 27), computed once per model.
 
     Built from the node adjacency graph (3x3 dof blocks per node pair), then every element entry
     is located in it by binary search, so no (E*576)-long sort is needed."""
@@ -60,8 +61,9 @@ def build_pattern(cells: np.ndarray, n_nodes: int, fixed_dofs: np.ndarray, upper
     n_free = int((~fixed).sum())
     free_index[~fixed] = np.arange(n_free)
     cells = np.ascontiguousarray(cells, dtype=np.int64)
-    rows = np.repeat(cells, 8, axis=1).ravel()
-    cols = np.tile(cells, (1, 8)).ravel()
+    n_en = cells.shape[1]
+    rows = np.repeat(cells, n_en, axis=1).ravel()
+    cols = np.tile(cells, (1, n_en)).ravel()
     graph = sp.csr_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n_nodes, n_nodes))
     graph.sum_duplicates()
     graph.sort_indices()
@@ -126,16 +128,16 @@ def _find(indices, lo, hi, c):
 
 @nb.njit(cache=True)
 def _positions(edofs, free_index, indptr, indices, upper):
-    n_el = edofs.shape[0]
-    pos = np.full((n_el, 24, 24), -1, dtype=np.int64)
+    n_el, nd = edofs.shape
+    pos = np.full((n_el, nd, nd), -1, dtype=np.int64)
     for e in range(n_el):
-        for a in range(24):
+        for a in range(nd):
             r = free_index[edofs[e, a]]
             if r < 0:
                 continue
             lo0 = indptr[r]
             hi0 = indptr[r + 1]
-            for b in range(24):
+            for b in range(nd):
                 c = free_index[edofs[e, b]]
                 if c < 0 or (upper and c < r):
                     continue
@@ -147,10 +149,10 @@ def _positions(edofs, free_index, indptr, indices, upper):
 def scatter_matrix(ke, position, data):
     """data[position[e, r, s]] += ke[e, r, s] for stored entries (data zeroed here)."""
     data[:] = 0.0
-    n_el = ke.shape[0]
+    n_el, nd = ke.shape[0], ke.shape[1]
     for e in range(n_el):
-        for r in range(24):
-            for s in range(24):
+        for r in range(nd):
+            for s in range(nd):
                 p = position[e, r, s]
                 if p >= 0:
                     data[p] += ke[e, r, s]
@@ -160,8 +162,9 @@ def scatter_matrix(ke, position, data):
 def scatter_vector(fe, edofs, out):
     """out[edofs[e, r]] += fe[e, r] over all dofs (out zeroed here)."""
     out[:] = 0.0
+    nd = fe.shape[1]
     for e in range(fe.shape[0]):
-        for r in range(24):
+        for r in range(nd):
             out[edofs[e, r]] += fe[e, r]
 
 
@@ -169,10 +172,11 @@ def scatter_vector(fe, edofs, out):
 def element_matvec(ke, edofs, v, out):
     """out = K v with K given as element matrices (no global matrix needed); out zeroed here."""
     out[:] = 0.0
+    nd = ke.shape[1]
     for e in range(ke.shape[0]):
-        for r in range(24):
+        for r in range(nd):
             s = 0.0
-            for c in range(24):
+            for c in range(nd):
                 s += ke[e, r, c] * v[edofs[e, c]]
             out[edofs[e, r]] += s
 

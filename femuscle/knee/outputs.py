@@ -232,7 +232,7 @@ class KneeOutputs:
         from femuscle.fem.assembly import element_dofs
 
         if not hasattr(self, "_edofs"):
-            self._edofs = element_dofs(kp.model.mesh.cells)
+            self._edofs = element_dofs(kp.model.element_cells)
         scatter_vector(fe, self._edofs, self._fint)
         f = self._fint.copy()
         x = kp.mesh.nodes + res.u

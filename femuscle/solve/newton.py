@@ -182,7 +182,7 @@ class NewtonSolver:
         self._log_fn = log
         threads = self.settings.linear_threads
         self.linear = make_solver(self.settings.linear_solver, numba.get_num_threads() if threads is None else threads)
-        self.pattern = build_pattern(self.model.mesh.cells, self.model.n_nodes, problem.fixed_dofs,
+        self.pattern = build_pattern(self.model.element_cells, self.model.n_nodes, problem.fixed_dofs,
                                      upper=self.linear.upper)
         self._grown = GrowingPattern(self.pattern)
         self.free = np.flatnonzero(self.pattern.free_index >= 0)
