@@ -235,12 +235,14 @@ def parse_case(data: dict, path: str = "<case>") -> Case:
     from femuscle.materials import MATERIALS
 
     top = _Reader(path, data)
-    formulation = top.get("formulation", str, "q1p0", choices={"q1p0", "full"})
+    formulation = top.get("formulation", str, "q1p0", choices={"q1p0", "full", "q2p1"})
     m = top.table("mesh")
     kind = m.get("kind", str, "box", choices={"box"})
     el = m.get("elements", list)
     if len(el) != 3 or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in el):
         raise m.fail("elements", f"expected three integers >= 1, got {el!r}")
+    if formulation == "q2p1" and any(x % 2 for x in el):
+        raise m.fail("elements", f"formulation q2p1 groups 2 x 2 x 2 cells into one element: expected even counts, got {el!r}")
     lengths = m.floats("lengths_m", 3)
     if len(lengths) != 3 or min(lengths) <= 0:
         raise m.fail("lengths_m", f"expected three positive lengths in m, got {lengths!r}")
@@ -360,7 +362,13 @@ def build_problem(case: "Case | KneeCase"):
         if set_name not in mesh.element_sets:
             raise CaseError(f"{case.path}: regions.{set_name}: no such element set; sets: {sorted(mesh.element_sets)}")
     element_material = dict(case.regions) if case.regions else None
-    model = Model(mesh, mats, element_material, fibres=case.fibre_direction, formulation=case.formulation)
+    macro = None
+    if case.formulation == "q2p1":
+        from femuscle.fem.hex27 import box_groups
+
+        macro = box_groups(*case.mesh.elements)
+    model = Model(mesh, mats, element_material, fibres=case.fibre_direction, formulation=case.formulation,
+                  macro_elements=macro)
     dirichlet = []
     for i, b in enumerate(case.boundary):
         if b.nodes not in mesh.node_sets:
@@ -653,6 +661,9 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
     from femuscle.geometry.anatomy import BONES
 
     top = _Reader(path, data)
+    if data.get("formulation") == "q2p1":
+        raise top.fail("formulation", "q2p1 needs a mesh of 2 x 2 x 2 cell blocks, which only the generic box "
+                       "cases have; knee cases take 'q1p0' or 'full'")
     formulation = top.get("formulation", str, "q1p0", choices={"q1p0", "full"})
     beta = top.get("volumetric_stabilisation", float, 0.0)
     if not 0.0 <= beta < 1.0:

@@ -270,3 +270,48 @@ def test_macro_elements_must_form_blocks_and_cover_every_cell():
         Model(mesh, {"m": BlemkerMuscle()}, formulation="q2p1", macro_elements=good[:1])
     with pytest.raises(MeshQualityError, match="cannot be split"):
         hex27.box_groups(3, 2, 2)
+
+
+# -- case files --------------------------------------------------------------------------------
+def test_generic_case_runs_with_q2p1_and_matches_q1p0_on_the_homogeneous_pull(tmp_path):
+    """The example block (fibres along the pull, symmetry planes: a homogeneous state) gives the
+    same fibre stretch and J with both formulations; odd element counts are a case error."""
+    from pathlib import Path
+
+    from femuscle.case import build_problem, load_case
+    from femuscle.errors import CaseError
+
+    text = (Path(__file__).resolve().parents[1] / "cases" / "examples" / "muscle_block.toml").read_text()
+    assert "elements = [3, 3, 6]" in text
+    # a 100x stiffer matrix: at the example's G = 500 Pa the activated state is unstable in Q2P1
+    # (test_activated_soft_muscle_has_negative_modes); the pull stays homogeneous, so both
+    # formulations must give the same state
+    assert "G1 = 500.0\nG2 = 500.0" in text
+    even = text.replace("elements = [3, 3, 6]", "elements = [2, 2, 4]").replace("G1 = 500.0\nG2 = 500.0", "G1 = 5.0e4\nG2 = 5.0e4")
+    out = {}
+    for form in ("q1p0", "q2p1"):
+        p = tmp_path / f"{form}.toml"
+        p.write_text(f'formulation = "{form}"\n' + even)
+        model, pb, steps = build_problem(load_case(p))
+        assert model.formulation == form
+        r = solve(pb, steps, SolverSettings(progress=False))[-1]
+        out[form] = r
+    np.testing.assert_allclose(out["q2p1"].gauss["J"], out["q1p0"].gauss["J"], rtol=1e-8)
+    np.testing.assert_allclose(out["q2p1"].gauss["fibre_stretch"], out["q1p0"].gauss["fibre_stretch"], rtol=1e-8)
+    bad = tmp_path / "odd.toml"
+    bad.write_text('formulation = "q2p1"\n' + text)
+    with pytest.raises(CaseError, match=r"mesh.elements: formulation q2p1 .* even counts"):
+        load_case(bad)
+
+
+def test_knee_case_refuses_q2p1_with_a_reason(tmp_path):
+    from pathlib import Path
+
+    from femuscle.case import load_case
+    from femuscle.errors import CaseError
+
+    knee = (Path(__file__).resolve().parents[1] / "cases" / "rf_vi_knee_coarse.toml").read_text()
+    p = tmp_path / "knee.toml"
+    p.write_text('formulation = "q2p1"\n' + knee)
+    with pytest.raises(CaseError, match="formulation: q2p1 needs a mesh of 2 x 2 x 2 cell blocks"):
+        load_case(p)
