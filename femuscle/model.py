@@ -19,7 +19,8 @@ from femuscle.fem.kernels_q2p1 import element_forces_q2p1, gauss_point_output_q2
 from femuscle.materials.kernels import bulk_modulus
 from femuscle.mesh.hexmesh import HexMesh
 
-FORMULATIONS = {"q1p0": Q1P0, "full": FULL, "q2p1": -1.0}
+#: formulation name -> the hex8 kernels' pointwise volumetric weight (None: q2p1 has its own kernels)
+FORMULATIONS = {"q1p0": Q1P0, "full": FULL, "q2p1": None}
 
 
 class Model:

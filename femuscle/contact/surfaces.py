@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from femuscle.errors import ContactError, GeometryError
 from femuscle.fem.hex8 import FACES, reference_gradients
@@ -218,9 +219,10 @@ class QuadSurface:
         v = np.asarray(x[self.nodes], dtype=np.float64)
         inner = np.setdiff1d(np.arange(v.shape[0]), bnd)
         if inner.size:
-            d2 = ((v[inner, None, :] - v[None, bnd, :]) ** 2).sum(axis=2)
-            near = np.argmin(d2, axis=1)
-            ok = d2[np.arange(inner.size), near] < reach * reach
+            # nearest boundary vertex by a k-d tree (a dense inner x boundary distance matrix
+            # grows with the square of the surface size)
+            dist, near = cKDTree(v[bnd]).query(v[inner])
+            ok = dist < reach
             vi, vb = inner[ok], bnd[near[ok]]
             m[vi] = m[vb]
             off[vi] = np.maximum(np.einsum("vi,vi->v", v[vb] - v[vi], m[vb]), 0.0)
