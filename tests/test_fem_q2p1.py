@@ -19,7 +19,7 @@ from femuscle.solve.newton import SolverSettings, solve
 from femuscle.solve.problem import Dirichlet, NodalForce, Problem, Step
 
 from fem_helpers import distorted_box
-from test_fem_uniaxial import L, _fibre_stress_muscle, closed_form
+from test_fem_uniaxial import L, _fibre_stress_muscle, closed_form, run_uniaxial
 
 F_PATCH = np.array([[1.15, 0.08, -0.03], [0.02, 0.93, 0.05], [-0.04, 0.06, 1.07]])
 
@@ -132,17 +132,8 @@ def test_uniaxial_muscle_matches_closed_form():
     # G1, G2 drop out of the closed form (B1 = B2 = 0); 50 kPa keeps the activated state stable
     # in this element (test_activated_soft_muscle_has_negative_modes)
     mat, a, lam = BlemkerMuscle(G1=5e4, G2=5e4), 0.2, 1.3
-    mesh = box_mesh(2, 2, 4, (L, L, L))
-    model = _model(mesh, 2, 2, 4, (0.0, 0.0, 1.0), {"m": mat})
-    pb = Problem(
-        model,
-        dirichlet=[
-            Dirichlet("xmin", "x", 0.0), Dirichlet("ymin", "y", 0.0), Dirichlet("zmin", "z", 0.0),
-            Dirichlet("zmax", "z", lambda t: (lam - 1) * L * max(t - 1.0, 0.0)),
-        ],
-        activation=lambda t: a * min(t, 1.0),
-    )
-    r = solve(pb, [Step(1.0, dt=0.5), Step(2.0, dt=0.1)], SolverSettings(progress=False))[-1]
+    model, r = run_uniaxial(mat, a, lam, 2, "q2p1", nz=4, macro_elements=hex27.box_groups(2, 2, 4))
+    mesh = model.mesh
     J_ref, s33_ref, lat_ref = closed_form(lam, mat, a, _fibre_stress_muscle)
     np.testing.assert_allclose(r.gauss["J"], J_ref, rtol=1e-6)
     np.testing.assert_allclose(r.gauss["cauchy_stress"][..., 2, 2], s33_ref, rtol=1e-6)

@@ -67,9 +67,11 @@ def closed_form(lam, mat, a, stress_fn):
     return J, S / J, math.sqrt(J / lam)
 
 
-def run_uniaxial(mat, a, lam, n=2, formulation="q1p0"):
-    mesh = box_mesh(n, n, n, (L, L, L))
-    model = Model(mesh, {"m": mat}, fibres=(0.0, 0.0, 1.0), formulation=formulation)
+def run_uniaxial(mat, a, lam, n=2, formulation="q1p0", nz=None, **model_kw):
+    """The L-cube, n x n x nz cells (nz = n unless given), activated then stretched to lam;
+    ``model_kw`` go to Model (e.g. macro_elements for q2p1)."""
+    mesh = box_mesh(n, n, nz or n, (L, L, L))
+    model = Model(mesh, {"m": mat}, fibres=(0.0, 0.0, 1.0), formulation=formulation, **model_kw)
     pb = Problem(
         model,
         dirichlet=[

@@ -25,6 +25,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from femuscle.fem.kernels import _det_inv
 from femuscle.materials.kernels import iso_stress, volumetric
 
 NPG = 64  # composite Gauss points per macro element
@@ -35,32 +36,16 @@ NDF = 81
 @nb.njit(cache=True, inline="always")
 def _kinematics(x, cells27, dN, e, g, F, Finv, nsp):
     """F, F^-1 and the spatial gradients nsp (27, 3) at Gauss point g of macro element e;
-    returns J."""
+    returns J (0 for a singular F, nsp then unset)."""
     for i in range(3):
         for jj in range(3):
             s = 0.0
             for a in range(NND):
                 s += x[cells27[e, a], i] * dN[e, g, a, jj]
             F[i, jj] = s
-    a_, b_, c_ = F[0, 0], F[0, 1], F[0, 2]
-    d_, e_, f_ = F[1, 0], F[1, 1], F[1, 2]
-    g_, h_, k_ = F[2, 0], F[2, 1], F[2, 2]
-    A = e_ * k_ - f_ * h_
-    B = -(d_ * k_ - f_ * g_)
-    C = d_ * h_ - e_ * g_
-    det = a_ * A + b_ * B + c_ * C
+    det = _det_inv(F, Finv)
     if det == 0.0:
         return 0.0
-    inv = 1.0 / det
-    Finv[0, 0] = A * inv
-    Finv[1, 0] = B * inv
-    Finv[2, 0] = C * inv
-    Finv[0, 1] = -(b_ * k_ - c_ * h_) * inv
-    Finv[1, 1] = (a_ * k_ - c_ * g_) * inv
-    Finv[2, 1] = -(a_ * h_ - b_ * g_) * inv
-    Finv[0, 2] = (b_ * f_ - c_ * e_) * inv
-    Finv[1, 2] = -(a_ * f_ - c_ * d_) * inv
-    Finv[2, 2] = (a_ * e_ - b_ * d_) * inv
     for a in range(NND):
         for i in range(3):
             s = 0.0
@@ -68,6 +53,12 @@ def _kinematics(x, cells27, dN, e, g, F, Finv, nsp):
                 s += dN[e, g, a, jj] * Finv[jj, i]
             nsp[a, i] = s
     return det
+
+
+@nb.njit(cache=True, inline="always")
+def _p1(phi, e, g, coef):
+    """Value of the P1 field with coefficients coef (4,) at Gauss point g of element e."""
+    return phi[e, g, 0] * coef[0] + phi[e, g, 1] * coef[1] + phi[e, g, 2] * coef[2] + phi[e, g, 3] * coef[3]
 
 
 @nb.njit(cache=True, inline="always")
@@ -126,7 +117,7 @@ def element_forces_q2p1(
                         G[r, 3 * a + i] += phi[e, g, r] * wj * nsp[a, i]
         _sym4_solve(minv, e, b, c)
         for g in range(NPG):
-            th = phi[e, g, 0] * c[0] + phi[e, g, 1] * c[1] + phi[e, g, 2] * c[2] + phi[e, g, 3] * c[3]
+            th = _p1(phi, e, g, c)
             if th < jmin:
                 jmin = th
             if th <= 0.0:
@@ -152,7 +143,7 @@ def element_forces_q2p1(
                 continue
             W = iso_stress(kind, F, fibres[cell, g % 8], act[cell], p, P, A, want_tangent)
             w_e += W * wq
-            ph = phi[e, g, 0] * pbar[0] + phi[e, g, 1] * pbar[1] + phi[e, g, 2] * pbar[2] + phi[e, g, 3] * pbar[3]
+            ph = _p1(phi, e, g, pbar)
             for a in range(NND):
                 for i in range(3):
                     s = 0.0
@@ -245,7 +236,7 @@ def gauss_point_output_q2p1(x, cells27, sub, dN, wdet, phi, minv, kinds, params,
             vref[g // 8] += wdet[e, g]
         _sym4_solve(minv, e, b, c)
         for g in range(NPG):
-            th = phi[e, g, 0] * c[0] + phi[e, g, 1] * c[1] + phi[e, g, 2] * c[2] + phi[e, g, 3] * c[3]
+            th = _p1(phi, e, g, c)
             theta_h_out[sub[e, g // 8], g % 8] = th
             m = mat_of_cell[sub[e, g // 8]]
             if th > 0.0:
@@ -279,7 +270,7 @@ def gauss_point_output_q2p1(x, cells27, sub, dN, wdet, phi, minv, kinds, params,
                         cauchy[cell, qq, i, jj] = np.nan
                 continue
             iso_stress(kinds[m], F, a0, act[cell], params[m], P, A, False)
-            ph = phi[e, g, 0] * pbar[0] + phi[e, g, 1] * pbar[1] + phi[e, g, 2] * pbar[2] + phi[e, g, 3] * pbar[3]
+            ph = _p1(phi, e, g, pbar)
             for i in range(3):
                 for jj in range(3):
                     s_ = 0.0
