@@ -3,6 +3,8 @@
     python benchmarks/robustness_seed_parameters.py [n ...]       # default: 3 4 6
     python benchmarks/robustness_seed_parameters.py 2 4 8 --activation-only \
         --formulations q1p0 q1p0:0.01 q1p0:0.1 full q2p1           # the pointwise-volume table
+    python benchmarks/robustness_seed_parameters.py 2 4 --activation-only --total-fibre-stretch \
+        --formulations q1p0 q1p0:0.1 full q2p1                     # the same, fibre term at |F a0|
 
 For each run: the last converged load (activation ramp is load 0 -> 1, the 10 % pull 1 -> 2), the
 number of increments and cut-backs, and at the last converged state the range of pointwise J (all
@@ -30,9 +32,9 @@ from femuscle.solve.newton import NewtonSolver, SolverSettings  # noqa: E402
 from robustness_case import STEPS, robustness_problem  # noqa: E402
 
 
-def run(n: int, formulation: str, max_iter: int, activation_only: bool) -> None:
+def run(n: int, formulation: str, max_iter: int, activation_only: bool, total_stretch: bool = False) -> None:
     form, _, beta = formulation.partition(":")
-    pb = robustness_problem(n, form, beta=float(beta or 0.0))
+    pb = robustness_problem(n, form, beta=float(beta or 0.0), total_fibre_stretch=float(total_stretch))
     lines: list[str] = []
     s = NewtonSolver(pb, SolverSettings(progress=False, max_iter=max_iter), log=lines.append)
     t0 = time.perf_counter()
@@ -46,7 +48,7 @@ def run(n: int, formulation: str, max_iter: int, activation_only: bool) -> None:
     cut = sum("cut back" in ln for ln in lines)
     its = sum(x.iterations for x in s.results)
     off = 100.0 * float((np.abs(g["J"] - 1.0) > 0.01).mean())
-    print(f"n={n} ({pb.model.mesh.n_elements} el, {pb.model.n_dofs} dofs) {formulation:9s} max_iter={max_iter}: "
+    print(f"n={n} ({pb.model.mesh.n_elements} el, {pb.model.n_dofs} dofs) {formulation:9s}{' total stretch' if total_stretch else ''} max_iter={max_iter}: "
           f"last load {r.time:.4f} (activation {r.activation.max():.3f}), {len(s.results) - 1} increments, "
           f"{its} iterations, {cut} cut-backs, {time.perf_counter() - t0:.1f} s")
     print(f"    J [{g['J'].min():.3f}, {g['J'].max():.3f}] (|J-1| > 1 % at {off:.1f} % of Gauss points)  "
@@ -62,12 +64,14 @@ if __name__ == "__main__":
                     help="default: q1p0 and full with max_iter 25, then q1p0 with 60")
     ap.add_argument("--max-iter", type=int, default=25)
     ap.add_argument("--activation-only", action="store_true", help="stop after the activation ramp (load 1)")
+    ap.add_argument("--total-fibre-stretch", action="store_true",
+                    help="fibre term at |F a0| in both laws (total_fibre_stretch = 1; not the seed's law)")
     args = ap.parse_args()
     for n in args.sizes:
         if args.formulations is None:
             for form in ("q1p0", "full"):
-                run(n, form, 25, args.activation_only)
-            run(n, "q1p0", 60, args.activation_only)
+                run(n, form, 25, args.activation_only, args.total_fibre_stretch)
+            run(n, "q1p0", 60, args.activation_only, args.total_fibre_stretch)
         else:
             for form in args.formulations:
-                run(n, form, args.max_iter, args.activation_only)
+                run(n, form, args.max_iter, args.activation_only, args.total_fibre_stretch)
