@@ -4,7 +4,7 @@
     python benchmarks/robustness_seed_parameters.py 2 4 8 --activation-only \
         --formulations q1p0 q1p0:0.01 q1p0:0.1 full q2p1           # the pointwise-volume table
     python benchmarks/robustness_seed_parameters.py 2 4 --activation-only --total-fibre-stretch \
-        --formulations q1p0 q1p0:0.1 full q2p1                     # the same, fibre term at |F a0|
+        --max-iter 100 --formulations q1p0 q1p0:0.1 full q2p1      # the same, fibre term at |F a0|
 
 For each run: the last converged load (activation ramp is load 0 -> 1, the 10 % pull 1 -> 2), the
 number of increments and cut-backs, and at the last converged state the range of pointwise J (all
