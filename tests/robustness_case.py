@@ -18,9 +18,10 @@ W, H, LZ = 0.01, 0.01, 0.04  # m
 
 
 def robustness_problem(n: int, formulation: str = "q1p0", angle_deg: float = 20.0, beta: float = 0.0,
-                       total_fibre_stretch: float = 0.0) -> Problem:
+                       total_fibre_stretch: float = 0.0, matrix_shear: float = 500.0) -> Problem:
     """The block with ``n`` x ``n`` x ``4n`` cells; ``beta`` the pointwise volumetric weight (Q1P0 only);
-    ``total_fibre_stretch = 1`` evaluates both laws' fibre term at |F a0| (not the seed's law)."""
+    ``total_fibre_stretch = 1`` evaluates both laws' fibre term at |F a0| (not the seed's law);
+    ``matrix_shear`` the muscle's G1 = G2 (Pa; the seed's 500 Pa by default)."""
     mesh = box_mesh(n, n, 4 * n, (W, H, LZ))
     zc = mesh.nodes[mesh.cells].mean(axis=1)[:, 2]
     mesh.element_sets["tendon"] = np.flatnonzero((zc < 0.125 * LZ) | (zc > 0.875 * LZ))
@@ -29,7 +30,7 @@ def robustness_problem(n: int, formulation: str = "q1p0", angle_deg: float = 20.
     fib[mesh.element_sets["tendon"]] = [0.0, 0.0, 1.0]
     # q2p1: macro elements of 2 x 2 x 2 cells (n even)
     macro = hex27.box_groups(n, n, 4 * n) if formulation == "q2p1" else None
-    model = Model(mesh, {"muscle": BlemkerMuscle(G1=500.0, G2=500.0, total_fibre_stretch=total_fibre_stretch),
+    model = Model(mesh, {"muscle": BlemkerMuscle(G1=matrix_shear, G2=matrix_shear, total_fibre_stretch=total_fibre_stretch),
                    "tendon": BlemkerTendon(total_fibre_stretch=total_fibre_stretch)},
                   {"tendon": "tendon"}, fibres=fib, formulation=formulation,
                   volumetric_stabilisation=beta, macro_elements=macro)
