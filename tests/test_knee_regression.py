@@ -102,6 +102,53 @@ def test_no_node_inside_the_body_it_presses_on(run):
     assert s["max_overlap_m"] <= 5e-4, s["overlap_m"]
 
 
+def _gauss_J_from_vtu(path: Path):
+    """Gauss-point J (2 x 2 x 2 points) of every hex recomputed from a step VTU's deformed points
+    and its displacement field alone, and the cell data "region"."""
+    import meshio
+    import numpy as np
+
+    m = meshio.read(path)
+    x = np.asarray(m.points, dtype=np.float64)
+    X = x - m.point_data["displacement"]
+    cells = m.cells_dict["hexahedron"]
+    corners = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
+                        [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], dtype=np.float64)
+    J = []
+    for q in corners / np.sqrt(3.0):
+        s = 1.0 + corners * q  # (8, 3): the trilinear factors of each node at this point
+        dN = corners * np.stack([s[:, 1] * s[:, 2], s[:, 0] * s[:, 2], s[:, 0] * s[:, 1]], axis=1) / 8.0
+        J.append(np.linalg.det(np.einsum("eai,aj->eij", x[cells], dN))
+                 / np.linalg.det(np.einsum("eai,aj->eij", X[cells], dN)))
+    return np.array(J).T, m.cell_data_dict["region"]["hexahedron"]
+
+
+def test_volume_figures_per_region_match_the_vtu(run):
+    """summary.json's per-region volume figures (muscle, aponeurosis, tendon) are those of the
+    states written: the last state's Gauss-point J range and share beyond 1 %, recomputed here
+    from its VTU's nodes alone, and the run's ranges enclose them."""
+    import numpy as np
+
+    from femuscle.knee.assemble import REGIONS
+
+    _, out = run
+    s = json.loads((out / "summary.json").read_text())
+    last = json.loads((out / "knee_state.json").read_text())["states"][-1]
+    J, region = _gauss_J_from_vtu(out / "steps" / f"step_{last['step']:04d}.vtu")
+    assert set(s["volume"]) == set(last["volume"]) == set(REGIONS)
+    for k, name in enumerate(REGIONS):
+        Jr = J[region == k]
+        v = last["volume"][name]
+        assert v["J_min"] == pytest.approx(Jr.min(), rel=1e-9)
+        assert v["J_max"] == pytest.approx(Jr.max(), rel=1e-9)
+        assert v["J_share_beyond_1pct"] == pytest.approx(float((np.abs(Jr - 1) > 0.01).mean()), abs=1e-12)
+        run_v = s["volume"][name]
+        assert run_v["J_min"] <= v["J_min"] and run_v["J_max"] >= v["J_max"]
+        assert run_v["J_share_beyond_1pct_max"] >= v["J_share_beyond_1pct"]
+    assert min(r["J_min"] for r in s["volume"].values()) == pytest.approx(s["J_min"])
+    assert max(r["J_max"] for r in s["volume"].values()) == pytest.approx(s["J_max"])
+
+
 @pytest.mark.xfail(strict=True, reason="known, not fixed: with G1 = G2 of 0.5-5 kPa the Q1P0 element's pointwise J "
                    "drifts far from its element dilatation (Gauss-point J 0.4-1.7 at theta ~ 1), and the tendons' "
                    "K = 2e7 Pa gives theta up to ~1.6 there; docs/knee.md 'Volume'")

@@ -21,6 +21,10 @@ from femuscle.kinematics.knee import KneeKinematics
 from femuscle.mesh.hexmesh import HexMesh
 
 
+#: the regions of a knee muscle, in the order of KneeProblem.region_id (cell data "region")
+REGIONS = ("muscle", "aponeurosis", "tendon")
+
+
 def knee_deg(t: float, start_deg: float = 0.0) -> float:
     """Knee flexion (deg) at load parameter t (``start_deg``: the angle of the given geometry)."""
     return start_deg + max(float(t) - 1.0, 0.0)
@@ -209,7 +213,7 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
         # materials per region
         rid = np.zeros(mesh.n_elements, dtype=np.int32)
         mi = np.zeros(mesh.n_elements, dtype=np.int64)
-        for k, region in enumerate(("muscle", "aponeurosis", "tendon")):
+        for k, region in enumerate(REGIONS):
             ms = spec.materials[region]
             materials[ms.name] = make_material(ms.law, **ms.params)
             mat_names.append(ms.name)

@@ -24,7 +24,7 @@ import numpy as np
 from femuscle.contact.overlap import max_overlap
 from femuscle.fem.assembly import scatter_vector
 from femuscle.io.atomic import write_atomic, write_text_atomic
-from femuscle.knee.assemble import KneeProblem, knee_deg
+from femuscle.knee.assemble import REGIONS, KneeProblem, knee_deg
 
 TRI = 5  # VTK_TRIANGLE
 
@@ -151,6 +151,37 @@ class KneeOutputs:
             self.fibre_lengths = st["fibres"]
             writer.step_rows = st.get("step_log", writer.step_rows)
 
+    def _volume(self, g: dict) -> dict[str, dict[str, float]]:
+        """Per region (muscle, aponeurosis, tendon; all muscles together): Gauss-point J range,
+        the share of Gauss points with |J - 1| > 1 %, the median over elements of their largest
+        |J - 1|, and the element dilatation theta range (dimensionless)."""
+        J = np.asarray(g["J"]).reshape(len(g["theta"]), -1)
+        theta = np.asarray(g["theta"])
+        rid = self.kp.region_id if self.kp.region_id is not None else np.zeros(len(theta), np.int32)
+        out = {}
+        for k, region in enumerate(REGIONS):
+            sel = rid == k
+            if not sel.any():
+                continue
+            dev = np.abs(J[sel] - 1.0)
+            out[region] = {"J_min": float(J[sel].min()), "J_max": float(J[sel].max()),
+                           "J_share_beyond_1pct": float((dev > 0.01).mean()),
+                           "element_max_dev_median": float(np.median(dev.max(axis=1))),
+                           "theta_min": float(theta[sel].min()), "theta_max": float(theta[sel].max())}
+        return out
+
+    @staticmethod
+    def _volume_summary(states: list[dict]) -> dict[str, dict[str, float]]:
+        regions = [r for r in REGIONS if any(r in s.get("volume", {}) for s in states)]
+        out = {}
+        for r in regions:
+            v = [s["volume"][r] for s in states if r in s.get("volume", {})]
+            out[r] = {"J_min": min(x["J_min"] for x in v), "J_max": max(x["J_max"] for x in v),
+                      "J_share_beyond_1pct_max": max(x["J_share_beyond_1pct"] for x in v),
+                      "element_max_dev_median_max": max(x["element_max_dev_median"] for x in v),
+                      "theta_min": min(x["theta_min"] for x in v), "theta_max": max(x["theta_max"] for x in v)}
+        return out
+
     # -- the solver's callback interface ------------------------------------------------------------
     def on_log(self, msg: str) -> None:
         self.writer.on_log(msg)
@@ -191,6 +222,7 @@ class KneeOutputs:
             "step": idx, "load": float(res.time), "knee_flexion_deg": knee, "iterations": int(res.iterations),
             "theta_min": float(g["theta"].min()), "theta_max": float(g["theta"].max()),
             "J_min": float(g["J"].min()), "J_max": float(g["J"].max()),
+            "volume": self._volume(g),
             "max_penetration_m": float(res.term_summary.get("max_penetration", 0.0)),
             # smoothed-master contact: how far master frames taken at this state would move the
             # contact of the held ones (m; the penetration above is measured with the held ones)
@@ -300,6 +332,10 @@ class KneeOutputs:
             "steps": max(0, len(st) - 1), "newton_iterations": int(sum(s["iterations"] for s in st)),
             "J_min": min(s["J_min"] for s in st), "J_max": max(s["J_max"] for s in st),
             "theta_min": min(s["theta_min"] for s in st), "theta_max": max(s["theta_max"] for s in st),
+            # per region, over all kept states: the Gauss-point J and theta ranges, and the largest
+            # share of Gauss points with |J - 1| > 1 % in any state (the issue-6 bound; docs/knee.md
+            # "Volume")
+            "volume": self._volume_summary(st),
             "max_penetration_m": max(s["max_penetration_m"] for s in st),
             "max_frame_shift_m": max(s.get("max_frame_shift_m", 0.0) for s in st),
             # independent of the contact's gap functions (femuscle.contact.overlap); states
