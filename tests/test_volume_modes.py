@@ -7,7 +7,9 @@ decades below the fibre stress at the seed's 500 Pa -- resists a Gauss point's d
 pointwise control (full integration) holds J only by locking. Both halves are checked here on the
 seed-parameter block (tests/robustness_case.py, 2 x 2 x 8 cells, activation 0 -> 0.2 with both ends
 held), so the explanation can fail: if the spread did not shrink with G, or full integration did
-not stiffen the soft block, the documented cause would be wrong.
+not stiffen the soft block, the documented cause would be wrong. A third test checks that where
+the solution is smooth (a bent block, away from its rigidly turned faces) the Gauss-point J does
+converge to 1, at first order in the element size.
 """
 
 from __future__ import annotations
