@@ -104,23 +104,20 @@ def test_no_node_inside_the_body_it_presses_on(run):
 
 def _gauss_J_from_vtu(path: Path):
     """Gauss-point J (2 x 2 x 2 points) of every hex recomputed from a step VTU's deformed points
-    and its displacement field alone, and the cell data "region"."""
+    and its displacement field alone (det dx/dxi over det dX/dxi), and the cell data "region"."""
     import meshio
     import numpy as np
+
+    from femuscle.fem.hex8 import gauss_points, shape_derivatives_many
 
     m = meshio.read(path)
     x = np.asarray(m.points, dtype=np.float64)
     X = x - m.point_data["displacement"]
     cells = m.cells_dict["hexahedron"]
-    corners = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
-                        [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], dtype=np.float64)
-    J = []
-    for q in corners / np.sqrt(3.0):
-        s = 1.0 + corners * q  # (8, 3): the trilinear factors of each node at this point
-        dN = corners * np.stack([s[:, 1] * s[:, 2], s[:, 0] * s[:, 2], s[:, 0] * s[:, 1]], axis=1) / 8.0
-        J.append(np.linalg.det(np.einsum("eai,aj->eij", x[cells], dN))
-                 / np.linalg.det(np.einsum("eai,aj->eij", X[cells], dN)))
-    return np.array(J).T, m.cell_data_dict["region"]["hexahedron"]
+    dxi = shape_derivatives_many(gauss_points(2)[0])  # (G, 8, 3)
+    J = (np.linalg.det(np.einsum("gaj,eai->egij", dxi, x[cells]))
+         / np.linalg.det(np.einsum("gaj,eai->egij", dxi, X[cells])))
+    return J, m.cell_data_dict["region"]["hexahedron"]
 
 
 def test_volume_figures_per_region_match_the_vtu(run):

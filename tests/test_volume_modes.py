@@ -59,11 +59,11 @@ def test_pointwise_volume_control_locks_the_soft_matrix_only(sweep):
     assert r[5.0e5]["full"][2] == pytest.approx(r[5.0e5]["q1p0"][2], rel=0.1)
 
 
-def _bent_block(n: int) -> tuple[float, float]:
+def _bent_block(n: int) -> float:
     """Pure bending of a 10 x 10 x 40 mm neo-Hookean block (mu = 1 kPa, K = 2e7 Pa), n x n x 4n
     Q1P0 cells, its end faces turned rigidly by -/+ 0.25 rad about x (radius ~80 mm, surface
-    strain ~6 %): max |J - 1| over the whole block and over its middle half (away from the
-    rigidly turned faces, whose edges are singular for a nearly incompressible body)."""
+    strain ~6 %): max |J - 1| over its middle half (away from the rigidly turned faces, whose
+    edges are singular for a nearly incompressible body)."""
     from femuscle.materials import NeoHookean
     from femuscle.mesh.box import box_mesh
     from femuscle.model import Model
@@ -88,14 +88,14 @@ def _bent_block(n: int) -> tuple[float, float]:
     dev = np.abs(res.gauss["J"] - 1.0).max(axis=1)
     zc = mesh.nodes[mesh.cells].mean(axis=1)[:, 2]
     middle = (zc > 0.25 * L) & (zc < 0.75 * L)
-    return float(dev.max()), float(dev[middle].max())
+    return float(dev[middle].max())
 
 
 def test_pointwise_volume_error_in_smooth_bending_is_first_order_in_h():
     """Where the solution is smooth the Q1P0 Gauss-point J converges to 1 like h (a trilinear
     element bent incompressibly keeps a linear through-thickness J of amplitude ~ h / (2 R));
     measured 4.8, 1.6, 0.78 % at 1, 2, 4 cells through the thickness."""
-    (_, m1), (_, m2), (_, m4) = (_bent_block(n) for n in (1, 2, 4))
+    m1, m2, m4 = (_bent_block(n) for n in (1, 2, 4))
     assert m1 > m2 > m4
     assert 1.7 < m2 / m4 < 2.4  # first order
     assert m4 < 0.01

@@ -155,8 +155,7 @@ class KneeOutputs:
         """Per region (muscle, aponeurosis, tendon; all muscles together): Gauss-point J range,
         the share of Gauss points with |J - 1| > 1 %, the median over elements of their largest
         |J - 1|, and the element dilatation theta range (dimensionless)."""
-        J = np.asarray(g["J"]).reshape(len(g["theta"]), -1)
-        theta = np.asarray(g["theta"])
+        J, theta = np.asarray(g["J"]), np.asarray(g["theta"])  # (E, G), (E,)
         rid = self.kp.region_id if self.kp.region_id is not None else np.zeros(len(theta), np.int32)
         out = {}
         for k, region in enumerate(REGIONS):
