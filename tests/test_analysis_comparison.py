@@ -183,3 +183,10 @@ def test_fe_path_ending_at_the_tibia_is_used_as_is(tmp_path):
     assert not c.lumped and any("tendon slack length" in n for n in c.notes)
     c = compare(runs, **kw)
     np.testing.assert_allclose(c.lumped[0].mtu_length, model_mtu_length("vastus_intermedius", ANGLES), atol=1e-12)
+
+
+def test_reference_steps_start_at_the_activated_state_and_keep_the_last_held_state():
+    """Step 0 and 1 at 0° (before / after activation), step 4 holds step 3's angle."""
+    from femuscle.analysis.comparison import _reference_steps
+
+    assert _reference_steps({0: 0.0, 1: 0.0, 2: 5.0, 3: 10.0, 4: 10.0, 5: 15.0}) == [1, 2, 4, 5]

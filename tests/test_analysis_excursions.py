@@ -54,6 +54,20 @@ def test_moment_arm_polynomial_and_exact():
     assert abs(m.peak_exact_m - 0.035 * 1.3) <= 1.01 * bound
 
 
+
+def test_polynomial_peak_between_steps():
+    """ma(θ) = a − b (θ − θp)² peaks at θp = 33.3°, between the 10° steps: the fitted quartic is
+    exact, so its peak is found where it is, not at the nearest step."""
+    theta = np.arange(0.0, 101.0, 10.0)
+    t = np.radians(theta)
+    tp, a, b = np.radians(33.3), 0.05, 0.02
+    ell = 0.4 + a * t - b * ((t - tp) ** 3 + tp**3) / 3.0
+    m = moment_arm(theta, ell)
+    assert m.peak_polynomial_deg == pytest.approx(33.3, abs=1e-6)
+    assert m.peak_polynomial_m == pytest.approx(a, rel=1e-9)
+    assert m.peak_polynomial_m > m.polynomial.max()  # larger than at any step
+    assert m.peak_exact_deg in theta
+
 def test_part_changes_and_errors():
     theta = np.array([0.0, 50.0, 100.0])
     parts = part_changes(theta, {"tendon": np.array([0.10, 0.101, 0.103])})

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from femuscle.knee.assemble import _lines
+from femuscle.analysis.excursions import moment_arm
 from femuscle.knee.outputs import moment_arms, muscle_summary, write_bones_vtp
 from femuscle.mesh.box import box_mesh
 
@@ -33,6 +34,23 @@ def test_constant_moment_arm_pulley():
     assert out["moment_arm_exact_peak_m"] == pytest.approx(0.035, rel=1e-9)
     assert moment_arms(th[:4], th[:4])["moment_arm_peak_m"] is None  # too few states
 
+
+
+def test_summary_moment_arms_are_the_comparisons_and_take_the_last_held_state():
+    """summary.json's moment arms are femuscle compare's (femuscle.analysis.excursions), and a state
+    that repeats an angle (a held increment) replaces the one before it."""
+    deg = np.arange(0.0, 101.0, 5.0)
+    th = np.radians(deg)
+    ln = 0.4 + 0.05 * np.sin(1.2 * th)
+    ref = moment_arm(deg, ln)
+    out = moment_arms(th, ln)
+    assert out["moment_arm_peak_m"] == ref.peak_polynomial_m
+    assert out["moment_arm_peak_deg"] == ref.peak_polynomial_deg
+    assert out["moment_arm_exact_peak_m"] == ref.peak_exact_m
+    # the 50 deg state held twice: the first copy is off by 1 mm, the last is the series' value
+    held = np.insert(th, 10, th[10])
+    lh = np.insert(ln, 10, ln[10] + 1e-3)
+    assert moment_arms(held, lh) == out
 
 def test_muscle_summary_excursions_and_normalisation():
     ang = np.array([0.0, 50.0, 100.0])

@@ -111,14 +111,19 @@ def _float(row: dict[str, str], key: str, path: Path, line: int) -> float:
 
 
 def _reference_steps(step_angle: dict[int, float]) -> list[int]:
-    """Steps from the last one at the smallest angle on, keeping strictly increasing angles."""
+    """Steps from the last one at the smallest angle on, with strictly increasing angles: where
+    later steps repeat an angle (held increments) the last of them is kept, as summary.json does."""
     steps = sorted(step_angle)
     lowest = min(step_angle.values())
     start = max(s for s in steps if step_angle[s] <= lowest + 1e-9)
     kept = [start]
     for s in steps:
-        if s > start and step_angle[s] > step_angle[kept[-1]] + 1e-12:
+        if s <= start:
+            continue
+        if step_angle[s] > step_angle[kept[-1]] + 1e-12:
             kept.append(s)
+        elif abs(step_angle[s] - step_angle[kept[-1]]) <= 1e-12:
+            kept[-1] = s
     return kept
 
 
@@ -478,7 +483,7 @@ def _markdown(c: Comparison) -> str:
         ma = _value(rows, model="fe", quantity="moment_arm_peak_polynomial")
         if ma is not None:
             out += ["", f"FE moment-arm peak: {100 * ma:.2f} cm at "
-                    f"{_value(rows, model='fe', quantity='moment_arm_peak_polynomial_angle'):g}° (4th-order "
+                    f"{_value(rows, model='fe', quantity='moment_arm_peak_polynomial_angle'):.1f}° (4th-order "
                     f"polynomial), {100 * _value(rows, model='fe', quantity='moment_arm_peak_exact'):.2f} cm at "
                     f"{_value(rows, model='fe', quantity='moment_arm_peak_exact_angle'):g}° (finite differences)."]
         out.append("")

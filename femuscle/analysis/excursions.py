@@ -98,7 +98,8 @@ class MomentArm:
     """Moment arms (m) against knee flexion (deg) by the two methods of PHYSICS.md §7.
 
     ``coefficients``: the fitted polynomial ℓ_mt(θ) in θ in radians, lowest order first (m/rad^k).
-    ``polynomial`` and ``exact``: ∂ℓ_mt/∂θ at each step. ``peak_*``: largest value and its angle.
+    ``polynomial`` and ``exact``: ∂ℓ_mt/∂θ at each step. ``peak_*``: largest value and its angle;
+    the polynomial's over the whole range (it may lie between steps), the exact one's at a step.
     """
 
     knee_flexion_deg: np.ndarray
@@ -121,12 +122,41 @@ def moment_arm(knee_flexion_deg: np.ndarray, mtu_length: np.ndarray, degree: int
     theta = np.radians(theta_deg)
     poly = np.polynomial.Polynomial.fit(theta, ell, degree).convert()
     coef = np.asarray(poly.coef, dtype=np.float64)
-    ma_poly = poly.deriv()(theta)
+    d1 = poly.deriv()
+    ma_poly = d1(theta)
     ma_exact = np.gradient(ell, theta, edge_order=2) if theta.size >= 3 else np.full_like(theta, (ell[1] - ell[0]) / (theta[1] - theta[0]))
-    ip = int(np.argmax(ma_poly))
+    tp, mp = _polynomial_peak(d1, float(theta[0]), float(theta[-1]))
     ie = int(np.argmax(ma_exact))
-    return MomentArm(theta_deg, coef, ma_poly, ma_exact, float(ma_poly[ip]), float(theta_deg[ip]),
+    return MomentArm(theta_deg, coef, ma_poly, ma_exact, mp, float(np.degrees(tp)),
                      float(ma_exact[ie]), float(theta_deg[ie]))
+
+
+def _polynomial_peak(p: np.polynomial.Polynomial, lo: float, hi: float) -> tuple[float, float]:
+    """(θ, p(θ)) at the largest value of ``p`` on [lo, hi], also between the steps.
+
+    A dense grid finds the peak's neighbourhood and Newton's method on p' = 0 refines an interior
+    one. Not the roots of p': with the near-zero leading coefficient a fitted cubic-like quartic has,
+    the companion-matrix roots lose digits (0.006° of a peak at 33.3° on the test series)."""
+    grid = np.linspace(lo, hi, 2001)
+    vals = p(grid)
+    k = int(np.argmax(vals))
+    x, best = float(grid[k]), float(vals[k])
+    if 0 < k < grid.size - 1:
+        d2, d3 = p.deriv(), p.deriv(2)
+        a, b = float(grid[k - 1]), float(grid[k + 1])
+        for _ in range(20):
+            curv = float(d3(x))
+            if not curv < 0.0:
+                break
+            step = float(d2(x)) / curv
+            x = min(max(x - step, a), b)
+            if abs(step) <= 1e-14 * max(1.0, abs(x)):
+                break
+        if float(p(x)) >= best:
+            best = float(p(x))
+        else:
+            x = float(grid[k])
+    return x, best
 
 
 def part_changes(knee_flexion_deg: np.ndarray, lengths: dict[str, np.ndarray], start_deg: float = 0.0,

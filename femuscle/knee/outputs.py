@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from femuscle.analysis.excursions import moment_arm
 from femuscle.contact.overlap import max_overlap
 from femuscle.fem.assembly import scatter_vector
 from femuscle.io.atomic import write_atomic, write_text_atomic
@@ -38,25 +39,20 @@ def _stats(a) -> dict[str, float] | None:
 
 def moment_arms(theta_rad: np.ndarray, length_m: np.ndarray) -> dict[str, Any]:
     """Knee-extension moment arm ma = d l_mt / d theta (seed 002 eq. 5, virtual work) by a 4th-order
-    polynomial fit (m), and by the exact derivative of the computed lengths (central differences
-    of the piecewise-linear series). Peaks in m and deg; None with fewer than 5 states."""
+    polynomial fit (m), and by the exact derivative of the computed lengths (second-order finite
+    differences), as :func:`femuscle.analysis.excursions.moment_arm` computes them for
+    ``femuscle compare``. Peaks in m and deg; None with fewer than 5 distinct angles. Where states
+    share an angle (held increments) the last of them counts, as for the excursions."""
     th = np.asarray(theta_rad, dtype=np.float64)
     ln = np.asarray(length_m, dtype=np.float64)
     out: dict[str, Any] = {"moment_arm_peak_m": None, "moment_arm_peak_deg": None,
                            "moment_arm_exact_peak_m": None, "moment_arm_exact_peak_deg": None}
-    if th.size < 5 or np.ptp(th) <= 0:
+    keep = np.append(np.diff(th) > 1e-12, True) if th.size else np.zeros(0, bool)
+    if int(keep.sum()) < 5 or np.any(np.diff(th[keep]) <= 0.0):
         return out
-    c = np.polyfit(th, ln, 4)
-    d1 = np.polyder(c)
-    # the peak of the cubic dl/dθ: at an end of the range or where d2l/dθ2 = 0
-    cand = [th.min(), th.max()] + [float(r.real) for r in np.roots(np.polyder(d1))
-                                   if abs(r.imag) < 1e-12 and th.min() <= r.real <= th.max()]
-    vals = np.polyval(d1, cand)
-    k = int(np.argmax(vals))
-    out["moment_arm_peak_m"], out["moment_arm_peak_deg"] = float(vals[k]), float(np.degrees(cand[k]))
-    g = np.gradient(ln, th)
-    k = int(np.argmax(g))
-    out["moment_arm_exact_peak_m"], out["moment_arm_exact_peak_deg"] = float(g[k]), float(np.degrees(th[k]))
+    ma = moment_arm(np.degrees(th[keep]), ln[keep])
+    out["moment_arm_peak_m"], out["moment_arm_peak_deg"] = ma.peak_polynomial_m, ma.peak_polynomial_deg
+    out["moment_arm_exact_peak_m"], out["moment_arm_exact_peak_deg"] = ma.peak_exact_m, ma.peak_exact_deg
     return out
 
 
@@ -332,7 +328,7 @@ class KneeOutputs:
             "J_min": min(s["J_min"] for s in st), "J_max": max(s["J_max"] for s in st),
             "theta_min": min(s["theta_min"] for s in st), "theta_max": max(s["theta_max"] for s in st),
             # per region, over all kept states: the Gauss-point J and theta ranges, and the largest
-            # share of Gauss points with |J - 1| > 1 % in any state (the issue-6 bound; docs/knee.md
+            # share of Gauss points with |J - 1| > 1 % in any state (the issue-6 bound; docs/knee_notebook.md
             # "Volume")
             "volume": self._volume_summary(st),
             "max_penetration_m": max(s["max_penetration_m"] for s in st),
