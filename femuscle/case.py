@@ -501,11 +501,11 @@ class ContactSpec:
     #: with ``exclude_regions`` and two passes: the slave muscle, as the second pass's master,
     #: keeps the facets of the elements that border an excluded region (they carry its nodes, so
     #: they are no slave facets), and the master muscle's nodes cannot sink into that border
-    #: (femuscle.contact.term.DeformableContact second_master; docs/knee.md)
+    #: (femuscle.contact.term.DeformableContact second_master; docs/knee_notebook.md)
     keep_border_facets: bool = False
     #: smooth_master only: where the master has an open boundary (e.g. the hole exclude_regions
     #: leaves), its vertex quadrics end this far (m) past it (default: no cut;
-    #: femuscle.contact.term.DeformableContact boundary_cut; docs/knee.md)
+    #: femuscle.contact.term.DeformableContact boundary_cut; docs/knee_notebook.md)
     boundary_cut_m: float | None = None
 
 

@@ -3,7 +3,7 @@ region left out of contact leaves) stops pressing slave nodes that lie past the 
 
 Without the cut each master vertex's quadric counts within the smoothing radius h of the vertex,
 so near an open boundary the blended surface reaches up to h past it ("phantom" contact, traced
-on the knee case's RF tendon hole, docs/knee.md). Checked on a flat sheet (the top face of a
+on the knee case's RF tendon hole, docs/knee_notebook.md). Checked on a flat sheet (the top face of a
 one-element-thick box, 3 x 6 elements, an open surface) with a small box pressed 5 % of L into it
 across its edge x = L: its bottom nodes at x = 1.4 L lie 0.4 L past the sheet. The boundary frames
 are the sheet's outward in-plane normal; the nodes past the edge are pressed without the cut and

@@ -83,7 +83,7 @@ def test_slaves_against_a_moved_bone_and_a_muscle():
 def test_winding_numbers_of_a_distorted_block():
     """Inside/outside comes from the winding number (1 / 0), not from the sign of VTK's implicit
     distance (taken from the closest cell's normal, which was wrong for a point off a sharp corner
-    of the deformed RF's boundary: docs/knee.md). On a block with non-planar boundary quads the
+    of the deformed RF's boundary: docs/knee_notebook.md). On a block with non-planar boundary quads the
     winding number is 1 at interior nodes and 0 at points outside, and the depth of an inside
     point is its distance to the surface (trimesh's brute-force closest point as reference)."""
     from test_contact_common import perturb

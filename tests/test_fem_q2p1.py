@@ -179,7 +179,7 @@ def test_activated_soft_muscle_has_negative_modes():
     cross-fibre directions under a compression S/3 (about 50 kPa, 100 G); its initial-stress
     stiffness makes the volume modes that the element's pressure space leaves free (pointwise J
     off the P1 projection) negative, while only G resists them. With a 100x stiffer matrix the
-    same mesh is stable. This is why Q2P1 does not help the knee cases' pointwise J (docs/knee.md,
+    same mesh is stable. This is why Q2P1 does not help the knee cases' pointwise J (docs/knee_notebook.md,
     "Volume")."""
     mesh = _skewed_box(4)
     a0 = np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9])

@@ -148,7 +148,7 @@ def test_volume_figures_per_region_match_the_vtu(run):
 
 @pytest.mark.xfail(strict=True, reason="known, not fixed: with G1 = G2 of 0.5-5 kPa the Q1P0 element's pointwise J "
                    "drifts far from its element dilatation (Gauss-point J 0.4-1.7 at theta ~ 1), and the tendons' "
-                   "K = 2e7 Pa gives theta up to ~1.6 there; docs/knee.md 'Volume'")
+                   "K = 2e7 Pa gives theta up to ~1.6 there; docs/knee_notebook.md 'Volume'")
 def test_volume_within_one_percent_at_every_gauss_point(run):
     """The issue's invariant |J - 1| <= 1 % at every Gauss point of every kept state."""
     _, out = run

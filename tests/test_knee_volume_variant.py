@@ -6,7 +6,7 @@ tests/test_knee_volume_variant.py``).
 It must reach 100 deg with the element dilatation theta within 1 % of 1 in every element of every
 kept state (the Q1P0 element's volume variable; the shipped coarse file reaches theta 2.65 in the
 tendons), with the contact and moment-arm invariants of tests/test_knee_regression.py. The
-Gauss-point J is not bounded by it (docs/knee.md "Volume"), and the fibre excursions are not the
+Gauss-point J is not bounded by it (docs/knee_notebook.md "Volume"), and the fibre excursions are not the
 seed's (RF ~82 % of the MTU excursion, nearly uniform), so neither is asserted here.
 """
 

@@ -1,6 +1,6 @@
 """What holds the pointwise volume in the Q1P0 element: the matrix shear modulus, not K.
 
-The issue-6 bound |J - 1| <= 1 % at every Gauss point is not met by the knee cases (docs/knee.md
+The issue-6 bound |J - 1| <= 1 % at every Gauss point is not met by the knee cases (docs/knee_notebook.md
 "Volume"). The explanation given there: the mean-dilatation element constrains one volume per
 element, so inside an element only the deviatoric energy -- the matrix G1 = G2, two to three
 decades below the fibre stress at the seed's 500 Pa -- resists a Gauss point's dilatation; and

@@ -498,7 +498,7 @@ class DeformableContact(_ContactTerm):
     smoothing radius of it fade to zero within this distance past the boundary
     (``blend_deformable_pairs``' b_cut, :meth:`QuadSurface.boundary_frames`); without it their
     quadrics reach up to the smoothing radius past the boundary and press slave nodes there that
-    no facet is near ("phantom" contact, docs/knee.md).
+    no facet is near ("phantom" contact, docs/knee_notebook.md).
     """
 
     def __init__(self, slave_surface: QuadSurface, master_surface: QuadSurface, *,
@@ -673,7 +673,7 @@ class DeformableContact(_ContactTerm):
         and on its own (True: Newton again) when any normal has turned by more than
         ``normal_tolerance`` since they were taken, or (with an AL tolerance) when the frames of
         the converged state would move some slave's contact by more than ``al_tolerance`` (see
-        :meth:`_frame_shift`; docs/knee.md "Smoothed RF-VI contact"), at most
+        :meth:`_frame_shift`; docs/knee_notebook.md "Smoothed RF-VI contact"), at most
         ``normal_max_updates`` times per step (the refresh can cycle where a slave corner presses
         on a master edge: the edge's normals follow the force that they direct). The angle and
         the shift left at the end are reported as ``max_normal_lag`` (rad) and

@@ -175,7 +175,7 @@ class BlemkerMuscle(_Material):
     stretch J^(-1/3) |F a0|; 1 evaluates it at the total stretch |F a0| (the "modified
     anisotropic" form of Nolan et al. 2014, J Mech Behav Biomed Mater 39:48): then the fibre stress
     no longer changes the volume (uniaxial: J = 1 exactly), and in the Q1P0 element a Gauss point
-    cannot shorten its fibre by dilating (see docs/knee.md). Not the seed's law: named wherever used.
+    cannot shorten its fibre by dilating (see docs/knee_notebook.md). Not the seed's law: named wherever used.
     """
 
     G1: float = 500.0

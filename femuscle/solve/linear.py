@@ -110,7 +110,7 @@ class PardisoSolver:
         # count, used before the twenty-first session, did not do: the Newton solver holds BLAS to
         # one thread (threadpoolctl calls mkl_set_num_threads(1)), and under that limit PARDISO
         # ran single-threaded whatever its domain said -- so no knee run had ever factorised on
-        # two threads (docs/knee.md, twenty-first session).
+        # two threads (docs/knee_notebook.md, twenty-first session).
         previous = self._set_local_threads(ctypes.c_int(self.threads))
         try:
             return self._pardiso(phase, A, b)

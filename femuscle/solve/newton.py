@@ -70,7 +70,7 @@ class SolverSettings:
     #: Off by default: it makes Newton look for a minimum of the discrete energy, and with the
     #: seed's law the Q1P0 element has spurious minima (intra-element volume modes) below states
     #: that plain Newton finds as saddles
-    #: (tests/test_solver_inertia.py, docs/knee.md)
+    #: (tests/test_solver_inertia.py, docs/knee_notebook.md)
     inertia_correction: bool = False
     inertia_delta0: float = 1e-6
     #: after two iterations in a row whose tangent needed a shift, start from the shift one
@@ -98,7 +98,7 @@ class SolverSettings:
     stabilise_after: int = 0
     #: the damping acts on the motion away from "last" (the last converged state, as Abaqus'
     #: STABILIZE; default) or "predictor" (the increment's predicted state: no drag on driven
-    #: motion, but a poor prediction on a large increment is then held; docs/knee.md)
+    #: motion, but a poor prediction on a large increment is then held; docs/knee_notebook.md)
     stabilise_about: str = "last"
     #: re-solve the last increment of every step without damping (a static end state), after up
     #: to ``relax_holds`` damped increments at the held load when that fails at once
@@ -534,7 +534,7 @@ class NewtonSolver:
                 # shifted) tangent throws a few nodes far along a soft mode; a larger shift
                 # gives a shorter step closer to the steepest descent, which a smooth energy
                 # always lowers -- cheaper than a cut-back, which throws away the increment's
-                # iterations (docs/knee.md "Fewer factorisations per corrected iteration")
+                # iterations (docs/knee_notebook.md "Fewer factorisations per corrected iteration")
                 retry += 1
                 shift = base * 10.0 ** retry
                 self.log(f"    {exc}: the step again with the tangent shifted by {shift:.0e} |diag K|")
