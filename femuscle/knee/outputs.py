@@ -42,7 +42,7 @@ def moment_arms(theta_rad: np.ndarray, length_m: np.ndarray) -> dict[str, Any]:
     polynomial fit (m), and by the exact derivative of the computed lengths (second-order finite
     differences), as :func:`femuscle.analysis.excursions.moment_arm` computes them for
     ``femuscle compare``. Peaks in m and deg; None with fewer than 5 distinct angles. Where states
-    share an angle (held increments) the last of them counts, as for the excursions."""
+    share an angle (held increments) the last of them counts, as in ``femuscle compare``."""
     th = np.asarray(theta_rad, dtype=np.float64)
     ln = np.asarray(length_m, dtype=np.float64)
     out: dict[str, Any] = {"moment_arm_peak_m": None, "moment_arm_peak_deg": None,
