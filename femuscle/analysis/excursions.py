@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from femuscle.errors import ParameterError
 
@@ -134,28 +135,19 @@ def moment_arm(knee_flexion_deg: np.ndarray, mtu_length: np.ndarray, degree: int
 def _polynomial_peak(p: np.polynomial.Polynomial, lo: float, hi: float) -> tuple[float, float]:
     """(θ, p(θ)) at the largest value of ``p`` on [lo, hi], also between the steps.
 
-    A dense grid finds the peak's neighbourhood and Newton's method on p' = 0 refines an interior
-    one. Not the roots of p': with the near-zero leading coefficient a fitted cubic-like quartic has,
-    the companion-matrix roots lose digits (0.006° of a peak at 33.3° on the test series)."""
+    A dense grid finds the peak's neighbourhood and a bounded Brent search between the grid
+    points beside it refines an interior one. Not the roots of p': with the near-zero leading
+    coefficient a fitted cubic-like quartic has, the companion-matrix roots lose digits (0.006° of
+    a peak at 33.3° on the test series)."""
     grid = np.linspace(lo, hi, 2001)
     vals = p(grid)
     k = int(np.argmax(vals))
     x, best = float(grid[k]), float(vals[k])
     if 0 < k < grid.size - 1:
-        d2, d3 = p.deriv(), p.deriv(2)
-        a, b = float(grid[k - 1]), float(grid[k + 1])
-        for _ in range(20):
-            curv = float(d3(x))
-            if not curv < 0.0:
-                break
-            step = float(d2(x)) / curv
-            x = min(max(x - step, a), b)
-            if abs(step) <= 1e-14 * max(1.0, abs(x)):
-                break
-        if float(p(x)) >= best:
-            best = float(p(x))
-        else:
-            x = float(grid[k])
+        r = minimize_scalar(lambda t: -p(t), bounds=(grid[k - 1], grid[k + 1]), method="bounded",
+                            options={"xatol": 1e-12})
+        if -r.fun >= best:
+            x, best = float(r.x), float(-r.fun)
     return x, best
 
 
