@@ -177,6 +177,11 @@ class Case:
     solver: dict[str, Any]
     formulation: str = "q1p0"
     raw: dict = field(default_factory=dict, compare=False, repr=False)
+    #: ``volume_tolerance``: max |theta - 1| per element held by augmented-Lagrangian volume
+    #: multipliers (femuscle.solve.volume); None: off
+    volume_tolerance: float | None = None
+    volume_max_updates: int = 20
+    volume_anderson_depth: int = 1
 
 
 SOLVER_KEYS = {"rtol": float, "etol": float, "dtol": float, "atol": float, "max_iter": int,
@@ -199,6 +204,27 @@ def _read_solver(top: "_Reader") -> dict:
             solver[k] = sr.get(k, SOLVER_KEYS[k])
         _check_solver(sr, solver)
     return solver
+
+
+def _read_volume(top: "_Reader", formulation: str) -> tuple[float | None, int, int]:
+    """The optional top-level ``volume_tolerance`` (max |theta - 1| per element, a fraction),
+    ``volume_max_updates`` (multiplier updates per increment) and ``volume_anderson_depth`` (the
+    updates the Anderson mixing remembers; 0: plain Uzawa) of femuscle.solve.volume."""
+    tol = top.get("volume_tolerance", float, None)
+    n = top.get("volume_max_updates", int, 20)
+    depth = top.get("volume_anderson_depth", int, 1)
+    if depth < 0:
+        raise top.fail("volume_anderson_depth", f"expected an integer >= 0 (0: plain Uzawa updates), got {depth}")
+    if tol is not None and not 0.0 < tol < 0.5:
+        raise top.fail("volume_tolerance", f"expected a fraction in (0, 0.5) (0.01 is 1 %), got {tol}")
+    if n < 1:
+        raise top.fail("volume_max_updates", f"expected an integer >= 1, got {n}")
+    for k in ("volume_max_updates", "volume_anderson_depth"):
+        if k in top.data and tol is None:
+            raise top.fail(k, "needs volume_tolerance")
+    if tol is not None and formulation != "q1p0":
+        raise top.fail("volume_tolerance", f"needs formulation 'q1p0' (its element dilatation), not {formulation!r}")
+    return tol, n, depth
 
 
 def _check_solver(reader: "_Reader", solver: dict) -> None:
@@ -328,10 +354,12 @@ def parse_case(data: dict, path: str = "<case>") -> Case:
         raise top.fail("steps", "define at least one [[steps]] table")
 
     solver = _read_solver(top)
+    vol_tol, vol_n, vol_depth = _read_volume(top, formulation)
     top.finish()
     return Case(path=path, mesh=mesh, materials=tuple(materials), regions=regions, fibre_direction=direction,
                 boundary=tuple(bcs), activation=activation, activation_ramp=act_ramp, steps=tuple(steps),
-                solver=solver, formulation=formulation, raw=data)
+                solver=solver, formulation=formulation, raw=data, volume_tolerance=vol_tol,
+                volume_max_updates=vol_n, volume_anderson_depth=vol_depth)
 
 
 def _ramp_fn(value, ramp):
@@ -376,7 +404,13 @@ def build_problem(case: "Case | KneeCase"):
                             f"sets: {sorted(mesh.node_sets)}")
         dirichlet.append(Dirichlet(b.nodes, b.components, _ramp_fn(b.displacement_m, b.ramp), name=b.nodes))
     act = _ramp_fn(case.activation, case.activation_ramp)
-    problem = Problem(model, dirichlet=dirichlet, activation=lambda t: float(act(t)))
+    terms = []
+    if case.volume_tolerance is not None:
+        from femuscle.solve.volume import VolumeConstraint
+
+        terms.append(VolumeConstraint(model, case.volume_tolerance, case.volume_max_updates,
+                                      case.volume_anderson_depth))
+    problem = Problem(model, dirichlet=dirichlet, activation=lambda t: float(act(t)), terms=terms)
     steps = [Step(s.end, dt=s.dt, dt_min=s.dt_min, dt_max=s.dt_max) for s in case.steps]
     return model, problem, steps
 
@@ -534,6 +568,12 @@ class KneeCase:
     #: absent: the solver's own ``stabilisation``, as every step; 0: no damping in step 0 even
     #: where the flexion is damped); its end state is relaxed
     ramp_stabilisation: float | None = None
+    #: ``volume_tolerance`` (max |theta - 1| per element, held by augmented-Lagrangian volume
+    #: multipliers, femuscle.solve.volume; None: off), ``volume_max_updates`` (per increment)
+    #: and ``volume_anderson_depth`` (0: plain Uzawa updates)
+    volume_tolerance: float | None = None
+    volume_max_updates: int = 20
+    volume_anderson_depth: int = 1
 
     @property
     def ramp_zeta(self) -> float:
@@ -668,6 +708,7 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
     beta = top.get("volumetric_stabilisation", float, 0.0)
     if not 0.0 <= beta < 1.0:
         raise top.fail("volumetric_stabilisation", f"expected a number in [0, 1), got {beta}")
+    vol_tol, vol_n, vol_depth = _read_volume(top, formulation)
     threads = top.get("threads", int, None)
     if threads is not None and threads < 1:
         raise top.fail("threads", f"expected an integer >= 1, got {threads}")
@@ -810,4 +851,5 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
     return KneeCase(path=path, knee=knee, activation=activation, ramp_increments=ramp_n, muscles=muscles,
                     bones=tuple(bones), attachments=tuple(attachments), contact=tuple(contacts), solver=solver,
                     formulation=formulation, volumetric_stabilisation=beta, threads=threads, output=output,
-                    notes=notes, raw=data, matrix_continuation=cont, ramp_stabilisation=ramp_stab)
+                    notes=notes, raw=data, matrix_continuation=cont, ramp_stabilisation=ramp_stab,
+                    volume_tolerance=vol_tol, volume_max_updates=vol_n, volume_anderson_depth=vol_depth)

@@ -106,6 +106,10 @@ class Model:
         self._ke = np.zeros((n_int, n_dof_el, n_dof_el))
         self._energy = np.zeros(n_int)
         self._minj = np.zeros(n_int)
+        #: augmented-Lagrangian volume multipliers per hex8 element (Pa, a Kirchhoff pressure):
+        #: the element's volumetric energy gains V_e lam ln(theta); zero unless a
+        #: femuscle.solve.volume.VolumeConstraint drives them (q1p0 only)
+        self.volume_multipliers = np.zeros(n_el)
         self.n_gauss = n_gp
         # Round-off level of nodal forces (N): stresses carry relative noise ~eps * K; a node
         # collects it over about one element face; the residual norm adds it over sqrt(N) nodes.
@@ -200,9 +204,17 @@ class Model:
             return self._fe, self._ke, self._energy, self._minj
         element_forces(
             x, self.mesh.cells, self.dN, self.wdet, self.vol0, self.kinds, self.params, self.mat_of_elem,
-            self.fibres, activation, self.formulation_code, tangent, self._fe, self._ke, self._energy, self._minj,
+            self.fibres, activation, self.formulation_code, self.volume_multipliers, tangent, self._fe, self._ke,
+            self._energy, self._minj,
         )
         return self._fe, self._ke, self._energy, self._minj
+
+    def dilatation(self, u: np.ndarray) -> np.ndarray:
+        """Element dilatation theta = v_e / V_e (E,) (current over reference volume, 2 x 2 x 2
+        Gauss rule) of the hex8 cells for displacements ``u`` (N, 3) (m)."""
+        x = self.mesh.nodes + u.reshape(-1, 3)
+        F = np.einsum("eai,egaj->egij", x[self.mesh.cells], self.dN)
+        return (np.linalg.det(F) * self.wdet).sum(axis=1) / self.vol0
 
     def gauss_output(self, u: np.ndarray, activation: np.ndarray) -> dict[str, np.ndarray]:
         """Per-Gauss-point Cauchy stress (Pa), J, fibre stretch |F a0|, current fibre direction,
@@ -226,7 +238,8 @@ class Model:
             return out
         gauss_point_output(
             x, self.mesh.cells, self.dN, self.wdet, self.vol0, self.kinds, self.params, self.mat_of_elem,
-            self.fibres, activation, self.formulation_code, out["cauchy_stress"], out["J"], out["fibre_stretch"],
+            self.fibres, activation, self.formulation_code, self.volume_multipliers, out["cauchy_stress"], out["J"],
+            out["fibre_stretch"],
             out["fibre_direction_current"], out["theta"],
         )
         return out

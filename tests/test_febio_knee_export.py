@@ -83,6 +83,15 @@ def test_export_refuses_keep_border_facets(tmp_path):
     assert not feb.exists()
 
 
+def test_export_refuses_volume_tolerance(tmp_path):
+    """The volume multipliers have no FEBio counterpart in the export: a CaseError naming the key."""
+    text = CASE.read_text()
+    case = tmp_path / "c.toml"
+    case.write_text(text.replace("[knee]", "volume_tolerance = 0.01\n[knee]", 1))
+    with pytest.raises(CaseError, match="volume_tolerance: the volume multipliers"):
+        knee_export_data(load_case(case))
+
+
 def test_knee_export_xml_structure(knee):
     feb, kp, bodies, contacts, times, _ = knee
     assert structural_problems(feb) == []

@@ -79,6 +79,11 @@ BAD = [
     (('master = "femur"', 'master = "femur"\nsmoothing_radius_m = 0.01'), "contact[0].smoothing_radius_m", "muscle-muscle"),
     (('master = "femur"', 'master = "femur"\nboundary_cut_m = 0.003'), "contact[0].boundary_cut_m", "needs smooth_master"),
     (('master = "femur"', 'master = "femur"\nboundary_cut_m = -0.003'), "contact[0].boundary_cut_m", "positive length"),
+    (("[knee]", "volume_tolerance = 0.0\n[knee]"), "volume_tolerance", "fraction in (0, 0.5)"),
+    (("[knee]", "volume_tolerance = 1.0\n[knee]"), "volume_tolerance", "fraction in (0, 0.5)"),
+    (("[knee]", "volume_max_updates = 5\n[knee]"), "volume_max_updates", "needs volume_tolerance"),
+    (("[knee]", "volume_tolerance = 0.01\nvolume_max_updates = 0\n[knee]"), "volume_max_updates", ">= 1"),
+    (("[knee]", 'volume_tolerance = 0.01\nformulation = "full"\n[knee]'), "volume_tolerance", "needs formulation 'q1p0'"),
 ]
 
 
@@ -144,6 +149,19 @@ def test_existing_results_folder_needs_force(tmp_path):
 def test_validate_builds_the_coarse_case(capsys):
     assert main(["validate", str(RF)]) == 0
     assert "valid" in capsys.readouterr().out
+
+
+def test_volume_tolerance_adds_the_volume_constraint_after_the_contact_terms(tmp_path):
+    from femuscle.knee.assemble import assemble_knee
+    from femuscle.solve.volume import VolumeConstraint
+
+    p = _edit(tmp_path, "[knee]", "volume_tolerance = 0.01\nvolume_max_updates = 7\nvolume_anderson_depth = 3\n[knee]")
+    kp = assemble_knee(load_case(p))
+    last = kp.problem.terms[-1]
+    assert isinstance(last, VolumeConstraint)
+    assert (last.tolerance, last.max_updates, last.depth) == (0.01, 7, 3)
+    assert last not in kp.contact_terms and len(kp.problem.terms) == len(kp.contact_terms) + 1
+    assert not any(isinstance(t, VolumeConstraint) for t in assemble_knee(load_case(RF)).problem.terms)
 
 
 def test_assembled_case_attachments_follow_their_bodies():

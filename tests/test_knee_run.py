@@ -169,3 +169,56 @@ def test_interrupted_run_records_interrupted_and_keeps_its_steps(tmp_path, monke
     entries = read_pvd(out / "run.pvd")
     assert len(entries) == 3 and all((out / f).exists() for _, f in entries)
     assert entries[-1][0] == pytest.approx(s["last_knee_flexion_deg"]) and s["last_knee_flexion_deg"] > 0.0
+
+
+def test_volume_multipliers_hold_every_element_and_survive_a_resume(tmp_path):
+    """The activated coarse RF, 0 -> 10 deg, with ``volume_tolerance = 0.002``: every kept state's
+    element dilatations (recomputed from the VTU's displacements, not the solver's figure) lie
+    within the tolerance, where without it the tendons dilate by tens of per cent; summary.json
+    reports the updates; a run resumed at 5 deg ends at the uninterrupted state, its multipliers
+    restored from the checkpoint."""
+    import meshio
+
+    from femuscle.mesh.quality import element_volumes
+    from femuscle.mesh.hexmesh import HexMesh
+
+    def case(end):
+        text = RF.read_text().replace("end_deg = 100.0", f"end_deg = {end}").replace("atol = 1.0e-3", "atol = 0.0")
+        text = text.replace("[knee]", "volume_tolerance = 0.002\n[knee]", 1)
+        p = tmp_path / f"v{end}.toml"
+        p.write_text(text)
+        return p
+
+    full = tmp_path / "full"
+    assert main(["run", str(case(10.0)), "--out", str(full), "--quiet"]) == 0
+    summary = json.loads((full / "summary.json").read_text())
+    vc = summary["volume_control"]
+    assert vc["tolerance"] == 0.002 and vc["updates"] >= 1 and vc["states_beyond_tolerance"] == []
+
+    def theta_max(folder):
+        worst, ref = 0.0, None
+        for path in sorted((folder / "steps").glob("step_*.vtu")):
+            m = meshio.read(path)
+            cells = m.cells_dict["hexahedron"]
+            if ref is None:
+                ref = element_volumes(HexMesh(nodes=m.points - m.point_data["displacement"], cells=cells))
+            worst = max(worst, float(np.abs(element_volumes(HexMesh(nodes=m.points, cells=cells)) / ref - 1.0).max()))
+        return worst
+
+    assert theta_max(full) <= 0.002 + 1e-9
+    # without the multipliers the same run's tendons dilate far beyond it
+    plain = tmp_path / "plain"
+    text = case(10.0).read_text().replace("volume_tolerance = 0.002\n", "")
+    (tmp_path / "plain.toml").write_text(text)
+    assert main(["run", str(tmp_path / "plain.toml"), "--out", str(plain), "--quiet"]) == 0
+    assert json.loads((plain / "summary.json").read_text())["volume_control"] is None
+    assert theta_max(plain) > 0.05
+    resumed = tmp_path / "resumed"
+    assert main(["run", str(case(5.0)), "--out", str(resumed), "--quiet"]) == 0
+    with np.load(resumed / "checkpoint" / "state.npz") as ck:
+        lam = ck[f"term{int(ck['n_terms']) - 1}_0"]
+        assert lam.shape == (summary["n_hex"],) and np.abs(lam).max() > 0.0
+    assert main(["run", str(case(10.0)), "--out", str(resumed), "--quiet", "--resume"]) == 0
+    a = np.load(resumed / "checkpoint" / "state.npz")["u"]
+    b = np.load(full / "checkpoint" / "state.npz")["u"]
+    np.testing.assert_allclose(a, b, atol=1e-9)

@@ -56,10 +56,13 @@ def test_quadratic_convergence_on_distorted_mesh():
     assert checked >= 3
 
 
-@pytest.mark.parametrize("formulation, beta", [("q1p0", 0.0), ("full", 0.0), ("q1p0", 0.3)])
-def test_global_tangent_is_derivative_of_residual(formulation, beta):
+@pytest.mark.parametrize("formulation, beta, lam", [("q1p0", 0.0, 0.0), ("full", 0.0, 0.0), ("q1p0", 0.3, 0.0),
+                                                   ("q1p0", 0.0, 2e5)])
+def test_global_tangent_is_derivative_of_residual(formulation, beta, lam):
     """The assembled tangent of the Blemker law (a = 0.5, oblique fibres) on a distorted,
-    deformed mesh equals a central finite difference of the assembled residual."""
+    deformed mesh equals a central finite difference of the assembled residual; with volume
+    multipliers (random, up to ``lam`` Pa; femuscle.solve.volume) the residual is also the
+    gradient of the energy, and the multipliers do change it."""
     from femuscle.fem.assembly import build_pattern, element_matvec, scatter_vector
 
     L = 0.02
@@ -67,17 +70,19 @@ def test_global_tangent_is_derivative_of_residual(formulation, beta):
     model = Model(mesh, {"m": BlemkerMuscle()}, fibres=(0.3, 0.2, 1.0), formulation=formulation,
                   volumetric_stabilisation=beta)
     rng = np.random.default_rng(2)
+    if lam:
+        model.volume_multipliers[:] = rng.uniform(-lam, lam, mesh.n_elements)
     u = (mesh.nodes @ np.array([[0.05, 0.1, 0.0], [0.0, -0.08, 0.05], [0.02, 0.0, 0.2]]).T
          + rng.uniform(-0.01, 0.01, mesh.nodes.shape) * L)
     act = np.full(mesh.n_elements, 0.5)
     n = model.n_dofs
     pat = build_pattern(mesh.cells, mesh.n_nodes, np.zeros(0, np.int64), upper=False)
 
-    def residual(v):
-        fe, _, _, _ = model.element_arrays(v.reshape(-1, 3), act, False)
+    def residual(v, energy=False):
+        fe, _, en, _ = model.element_arrays(v.reshape(-1, 3), act, False)
         out = np.zeros(n)
         scatter_vector(fe, pat.edofs, out)
-        return out
+        return (out, float(en.sum())) if energy else out
 
     fe_t, _, en_t, _ = (a.copy() for a in model.element_arrays(u, act, True))
     ke = model._ke.copy()
@@ -92,7 +97,15 @@ def test_global_tangent_is_derivative_of_residual(formulation, beta):
         h = 1e-7 * L
         fd = (residual(u.ravel() + h * d) - residual(u.ravel() - h * d)) / (2 * h)
         worst = max(worst, np.linalg.norm(fd - kd) / np.linalg.norm(kd))
+        if lam:
+            f0 = residual(u.ravel())
+            de = (residual(u.ravel() + h * d, True)[1] - residual(u.ravel() - h * d, True)[1]) / (2 * h)
+            assert abs(de - f0 @ d) <= 1e-6 * abs(f0 @ d)
     assert worst <= 1e-6, worst
+    if lam:
+        with_lam = residual(u.ravel())
+        model.volume_multipliers[:] = 0.0
+        assert np.linalg.norm(residual(u.ravel()) - with_lam) > 1e-3 * np.linalg.norm(with_lam)
 
 
 def test_inverting_stretch_raises_convergence_error_with_last_state(tmp_path):

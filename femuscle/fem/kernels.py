@@ -63,7 +63,7 @@ def _grad(xe, dN, e, q, F):
 
 @nb.njit(cache=True, parallel=True)
 def element_forces(
-    x, cells, dN, wdet, vol0, kinds, params, mat_of_elem, fibres, act, beta, want_tangent,
+    x, cells, dN, wdet, vol0, kinds, params, mat_of_elem, fibres, act, beta, lam_vol, want_tangent,
     fe, ke, energy, min_j,
 ):
     """Residual (internal force) and tangent of every element.
@@ -74,7 +74,9 @@ def element_forces(
     volume (m^3); kinds (M,) int64 law code per material; params (M, P) law parameters;
     mat_of_elem (E,) int64; fibres (E, G, 3) unit reference fibre directions; act (E,) activation;
     beta: weight of the pointwise volumetric term, the element term getting 1 - beta (0: Q1P0,
-    1: FULL, in between: Q1P0 stabilised against intra-element volume modes); want_tangent bool.
+    1: FULL, in between: Q1P0 stabilised against intra-element volume modes); lam_vol (E,)
+    augmented-Lagrangian volume multipliers (Pa; a Kirchhoff pressure): the element term gains
+    V_e lam ln(theta) (femuscle.solve.volume; zeros: none); want_tangent bool.
 
     Outputs written: fe (E, 24) internal force (N); ke (E, 24, 24) tangent (N/m) when
     want_tangent; energy (E,) stored energy (J); min_j (E,) smallest Gauss-point J.
@@ -126,6 +128,12 @@ def element_forces(
                 U *= w_el
                 dU *= w_el
                 d2U *= w_el
+                lv = lam_vol[e]
+                if lv != 0.0:
+                    # the multiplier's term lam ln(theta): pressure lam / theta
+                    U += lv * np.log(theta)
+                    dU += lv / theta
+                    d2U -= lv / (theta * theta)
             else:
                 U, dU, d2U = 0.0, 0.0, 0.0
             w_e += vol0[e] * U
@@ -213,10 +221,11 @@ def element_forces(
 
 
 @nb.njit(cache=True, parallel=True)
-def gauss_point_output(x, cells, dN, wdet, vol0, kinds, params, mat_of_elem, fibres, act, beta,
+def gauss_point_output(x, cells, dN, wdet, vol0, kinds, params, mat_of_elem, fibres, act, beta, lam_vol,
                        cauchy, jac, fibre_stretch, fibre_current, theta_out):
     """Per-Gauss-point Cauchy stress (Pa), J, fibre stretch |F a0| and current unit fibre direction,
-    and the element dilatation theta = v/V (Q1P0) or the mean J (FULL)."""
+    and the element dilatation theta = v/V (Q1P0) or the mean J (FULL); the element pressure
+    includes the volume multipliers lam_vol (E,) (Pa), as in element_forces."""
     n_el = cells.shape[0]
     n_gp = dN.shape[1]
     for e in nb.prange(n_el):
@@ -242,7 +251,7 @@ def gauss_point_output(x, cells, dN, wdet, vol0, kinds, params, mat_of_elem, fib
         pbar = 0.0
         if beta < 1.0 and theta > 0.0:
             U, pbar, d2U = volumetric(kind, theta, p)
-            pbar *= 1.0 - beta
+            pbar = pbar * (1.0 - beta) + lam_vol[e] / theta
         for q in range(n_gp):
             _grad(xe, dN, e, q, F)
             J = _det_inv(F, Finv)

@@ -540,6 +540,10 @@ def knee_export_data(case) -> tuple:
     of flexion (or every step_deg when finer), which includes every step end of the case."""
     from femuscle.knee.assemble import assemble_knee
 
+    if case.volume_tolerance is not None:
+        raise CaseError(f"{case.path}: volume_tolerance: the volume multipliers (femuscle.solve.volume) are not "
+                        "exported to FEBio; remove the key to export the case (FEBio's uncoupled materials have "
+                        "their own augmented Lagrangian, laugon / atol)")
     kp = assemble_knee(case)
     bodies = []
     for name, body in kp.bodies.items():

@@ -339,6 +339,14 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
         terms.append(term)
     attached = np.unique(np.concatenate([d.nodes for d in dirichlet])) if dirichlet else np.zeros(0, np.int64)
     checks = _overlap_checks(case, blocks, mesh, terms, bone_of, attached)
+    contact_terms = list(terms)
+    if case.volume_tolerance is not None:
+        # after the contact terms: with al_update "first" the volume multipliers update once
+        # the contact has settled at a converged state
+        from femuscle.solve.volume import VolumeConstraint
+
+        terms.append(VolumeConstraint(model, case.volume_tolerance, case.volume_max_updates,
+                                      case.volume_anderson_depth))
 
     a_val = case.activation
     F = case.matrix_continuation
@@ -371,7 +379,7 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
                   dt_max=1.0 / case.ramp_increments, name="activation",
                   stabilisation=case.ramp_stabilisation),
              Step(1.0 + k.end_deg - k.start_deg, dt=k.step_deg, dt_min=k.min_step_deg, dt_max=k.max_step_deg, name="flexion")]
-    return KneeProblem(case, model, problem, steps, mesh, blocks, bodies, labels, terms,
+    return KneeProblem(case, model, problem, steps, mesh, blocks, bodies, labels, contact_terms,
                        np.concatenate(region_id), excluded, bone_of, checks)
 
 

@@ -231,6 +231,11 @@ class KneeOutputs:
             "stabilisation_force_n": f_stab,
             "stabilisation_force_fraction": f_stab / f_muscle if f_muscle > 0 else 0.0,
             "stabilisation_work_j": float(res.term_summary.get("stabilisation_work", 0.0)),
+            # volume multipliers (femuscle.solve.volume; absent without volume_tolerance): max
+            # |theta - 1| at this state and the multiplier updates its increment made
+            **({"max_volume_error": float(res.term_summary["max_volume_error"]),
+                "volume_updates": int(res.term_summary.get("volume_updates", 0))}
+               if "max_volume_error" in res.term_summary else {}),
         })
         if kp.case.output["bones"] and kp.bones:
             write_bones_vtp(self.out / "steps" / f"bones_{idx:04d}.vtp",
@@ -338,6 +343,16 @@ class KneeOutputs:
             "max_overlap_m": max(s.get("max_overlap_m", 0.0) for s in st),
             "overlap_m": {k: max(s.get("overlap_m", {}).get(k, 0.0) for s in st)
                           for k in sorted({k for s in st for k in s.get("overlap_m", {})})},
+            # the volume multipliers' settings and what they reached over the kept states (None
+            # without volume_tolerance; README "Volume multipliers")
+            "volume_control": None if kp.case.volume_tolerance is None else {
+                "tolerance": kp.case.volume_tolerance, "max_updates": kp.case.volume_max_updates,
+                "anderson_depth": kp.case.volume_anderson_depth,
+                "updates": int(sum(s.get("volume_updates", 0) for s in st)),
+                "max_volume_error": max((s.get("max_volume_error", 0.0) for s in st), default=0.0),
+                "states_beyond_tolerance": [s["step"] for s in st
+                                            if s.get("max_volume_error", 0.0) > kp.case.volume_tolerance],
+            },
             "stabilisation": {
                 "zeta": float(kp.case.solver.get("stabilisation", 0.0)),
                 "ramp_zeta": kp.case.ramp_zeta,

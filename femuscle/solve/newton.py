@@ -480,7 +480,7 @@ class NewtonSolver:
                         # each multiplier update starts a new equilibrium solve with its own
                         # iteration budget (the terms bound the number of updates per increment)
                         why = "; ".join(getattr(t_, "last_update", "") for t_ in upd)
-                        self.log(f"    contact multipliers updated after {it - it_pass} iterations: |R| {r_norm:.3e} N"
+                        self.log(f"    multipliers updated after {it - it_pass} iterations: |R| {r_norm:.3e} N"
                                  + (f" ({why})" if why else ""))
                         it_pass = it
                         continue
