@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from femuscle.knee.assemble import _lines
-from femuscle.analysis.excursions import moment_arm
+from femuscle.analysis.excursions import excursion, max_excursion, moment_arm
 from femuscle.knee.outputs import moment_arms, muscle_summary, write_bones_vtp
 from femuscle.mesh.box import box_mesh
 
@@ -70,6 +70,21 @@ def test_muscle_summary_excursions_and_normalisation():
     assert s["fibre_excursion_over_optimal"]["min"] == pytest.approx(min(0.029 / 0.096, 0.035 / 0.12))
     assert s["aponeuroses"]["distal_aponeurosis"]["strain"] == pytest.approx(0.1)
     assert s["tendons"]["distal_tendon"]["length_change_m"] == pytest.approx(0.0004)
+    # the same through femuscle compare's functions
+    assert s["mtu_excursion_max_m"] == pytest.approx(max_excursion(ang, mtu))
+    assert s["fibre_excursion_m"]["max"] == pytest.approx(excursion(ang, fib).max())
+    # a held increment: the 50 deg state twice, the first copy's MTU 3 cm longer than any kept
+    # state's; the last copy counts (counting the first would make the largest MTU excursion 6 cm)
+    held = muscle_summary(np.insert(ang, 1, 50.0), {k: np.insert(v, 1, v[1] + 0.03) for k, v in parts.items()},
+                          np.insert(fib, 1, fib[1] + 0.03, axis=0), ref, 1.2, ["distal_aponeurosis"],
+                          ["distal_tendon"])
+    def flat(d, pre=""):
+        return ({f"{pre}{k}/{kk}": vv for k, v in d.items() for kk, vv in flat(v).items()}
+                if isinstance(d, dict) else {"": d})
+
+    for key in ("mtu_excursion_m", "mtu_excursion_max_m", "fibre_excursion_m", "fibre_excursion_normalised",
+                "aponeuroses", "tendons", "belly_excursion_m"):
+        assert flat({key: held[key]}) == pytest.approx(flat({key: s[key]})), key
 
 
 def test_embedded_lengths_follow_a_homogeneous_stretch():

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from femuscle.analysis.excursions import moment_arm
+from femuscle.analysis.excursions import excursion, max_excursion, moment_arm, part_changes
 from femuscle.contact.overlap import max_overlap
 from femuscle.fem.assembly import scatter_vector
 from femuscle.io.atomic import write_atomic, write_text_atomic
@@ -37,6 +37,12 @@ def _stats(a) -> dict[str, float] | None:
     return {"min": float(a.min()), "median": float(np.median(a)), "max": float(a.max())}
 
 
+def _last_per_angle(angles: np.ndarray) -> np.ndarray:
+    """Mask of the states kept when several share an angle (held increments): the last of each."""
+    a = np.asarray(angles, dtype=np.float64)
+    return np.append(np.diff(a) > 1e-12, True) if a.size else np.zeros(0, bool)
+
+
 def moment_arms(theta_rad: np.ndarray, length_m: np.ndarray) -> dict[str, Any]:
     """Knee-extension moment arm ma = d l_mt / d theta (seed 002 eq. 5, virtual work) by a 4th-order
     polynomial fit (m), and by the exact derivative of the computed lengths (second-order finite
@@ -47,7 +53,7 @@ def moment_arms(theta_rad: np.ndarray, length_m: np.ndarray) -> dict[str, Any]:
     ln = np.asarray(length_m, dtype=np.float64)
     out: dict[str, Any] = {"moment_arm_peak_m": None, "moment_arm_peak_deg": None,
                            "moment_arm_exact_peak_m": None, "moment_arm_exact_peak_deg": None}
-    keep = np.append(np.diff(th) > 1e-12, True) if th.size else np.zeros(0, bool)
+    keep = _last_per_angle(th)
     if int(keep.sum()) < 5 or np.any(np.diff(th[keep]) <= 0.0):
         return out
     ma = moment_arm(np.degrees(th[keep]), ln[keep])
@@ -62,18 +68,30 @@ def muscle_summary(angles_deg: np.ndarray, parts: dict[str, np.ndarray], fibres:
     """Summary of one muscle over the states from the activated start (index 0) on.
 
     angles_deg (S,); parts {part: (S,) m}; fibres (S, F) fibre lengths (m); fibre_ref (F,) their
-    lengths in the meshed (unloaded) reference. Excursions are from state 0 (PHYSICS.md §6); the
-    normalised fibre excursion divides by the largest MTU excursion over the run (eq. 6).
+    lengths in the meshed (unloaded) reference. Excursions are from state 0 (PHYSICS.md §6) to
+    the last state, the normalised fibre excursion divides by the largest MTU excursion over the
+    run (eq. 6), by the functions ``femuscle compare`` uses (femuscle.analysis.excursions); where
+    states share an angle (held increments) the last of them counts.
     """
-    mtu = parts["mtu"]
-    d_mtu = mtu - mtu[0]
-    d_fib = fibres[-1] - fibres[0]
-    d_mtu_max = float(np.max(d_mtu)) if d_mtu.size else 0.0
+    keep = _last_per_angle(angles_deg)
+    theta = np.asarray(angles_deg, dtype=np.float64)[keep]
+    named = [*aponeuroses, *tendons]
+    if theta.size >= 2:
+        a, b = float(theta[0]), float(theta[-1])
+        d_mtu_end = float(excursion(theta, parts["mtu"][keep], a, b))
+        d_mtu_max = max_excursion(theta, parts["mtu"][keep], a, b)
+        d_belly = float(excursion(theta, parts["belly"][keep], a, b))
+        d_fib = np.atleast_1d(excursion(theta, fibres[keep], a, b))
+        changes = part_changes(theta, {n: parts[n][keep] for n in named}, a, b)
+    else:  # every state at one angle: nothing has moved yet
+        d_mtu_end = d_mtu_max = d_belly = 0.0
+        d_fib = np.zeros(fibres.shape[1])
+        changes = {n: {"length_change_m": 0.0, "strain": 0.0} for n in named}
     stretch = fibres / fibre_ref[None, :]
     out: dict[str, Any] = {
-        "mtu_excursion_m": float(d_mtu[-1]),
+        "mtu_excursion_m": d_mtu_end,
         "mtu_excursion_max_m": d_mtu_max,
-        "belly_excursion_m": float(parts["belly"][-1] - parts["belly"][0]),
+        "belly_excursion_m": d_belly,
         "fibre_excursion_m": _stats(d_fib),
         "fibre_excursion_normalised": _stats(d_fib / d_mtu_max) if d_mtu_max > 0 else None,
         "fibre_excursion_spread_m": float(np.ptp(d_fib)),
@@ -82,13 +100,11 @@ def muscle_summary(angles_deg: np.ndarray, parts: dict[str, np.ndarray], fibres:
         "fibre_stretch_range": {"min": float(stretch.min()), "max": float(stretch.max())},
         "normalised_fibre_length_range": {"min": float(stretch.min() / lambda_ofl),
                                           "max": float(stretch.max() / lambda_ofl)},
-        "aponeuroses": {n: {"length_change_m": float(parts[n][-1] - parts[n][0]),
-                            "strain": float(parts[n][-1] / parts[n][0] - 1.0)} for n in aponeuroses},
-        "tendons": {n: {"length_change_m": float(parts[n][-1] - parts[n][0]),
-                        "strain": float(parts[n][-1] / parts[n][0] - 1.0)} for n in tendons},
+        "aponeuroses": {n: {k: changes[n][k] for k in ("length_change_m", "strain")} for n in aponeuroses},
+        "tendons": {n: {k: changes[n][k] for k in ("length_change_m", "strain")} for n in tendons},
         "n_fibres": int(fibres.shape[1]),
     }
-    out.update(moment_arms(np.radians(angles_deg), mtu))
+    out.update(moment_arms(np.radians(angles_deg), parts["mtu"]))
     if forces is not None and forces.size:
         out["force_n"] = {"start": float(forces[0]), "end": float(forces[-1]), "max": float(forces.max())}
     if moments is not None and moments.size:
