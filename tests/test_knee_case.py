@@ -44,6 +44,13 @@ def test_shipped_cases_load(name):
                          ("vastus_intermedius", "femur", "rigid"), ("vastus_intermedius", "patella", "rigid")]
 
 
+@pytest.mark.parametrize("path", sorted(p for p in CASES.glob("*.toml") if not p.name.startswith("_")),
+                         ids=lambda p: p.stem)
+def test_every_case_file_loads(path):
+    """Every case file shipped in cases/ (scratch copies start with "_") passes the loader."""
+    assert isinstance(load_case(path), KneeCase)
+
+
 @pytest.mark.parametrize("name, at_least", [("rf_vi_knee", 4000), ("rf_vi_knee_seed", 4000), ("rf_vi_knee_fine", 7000)])
 def test_default_rf_vi_meshes_have_the_issues_size(name, at_least):
     """The issue's default rf_vi has >= 4000 hex in total (its benchmark targets are for that
