@@ -541,6 +541,9 @@ class ContactSpec:
     #: leaves), its vertex quadrics end this far (m) past it (default: no cut;
     #: femuscle.contact.term.DeformableContact boundary_cut; docs/knee_notebook.md)
     boundary_cut_m: float | None = None
+    #: smooth_master only: refreshes of the master's frames after convergence per step at most
+    #: (femuscle.contact.term.DeformableContact normal_max_updates; default 3)
+    frame_refreshes: int = 3
 
 
 @dataclass(frozen=True)
@@ -832,13 +835,18 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
             raise c.fail("boundary_cut_m", f"expected a positive length in m, got {cut}")
         if cut is not None and not smooth:
             raise c.fail("boundary_cut_m", "needs smooth_master = true")
+        refreshes = c.get("frame_refreshes", int, 3)
+        if refreshes < 0:
+            raise c.fail("frame_refreshes", f"expected an integer >= 0, got {refreshes}")
+        if "frame_refreshes" in c.data and not smooth:
+            raise c.fail("frame_refreshes", "needs smooth_master = true")
         border = c.get("keep_border_facets", bool, False)
         if border and (kind == "rigid" or not two or not regions):
             raise c.fail("keep_border_facets", "applies to a two-pass muscle-muscle pair with exclude_regions "
                                                "(it is about the slave muscle's surface as the second pass's master)")
         c.finish()
         contacts.append(ContactSpec(slave, master, kind, ps, alt, sr, two, excl, tuple(regions),
-                                    w_range, smooth, hs, border, cut))
+                                    w_range, smooth, hs, border, cut, refreshes))
 
     solver = _read_solver(top)
     out_r = top.table("output", None) or _Reader(path, {}, "output")

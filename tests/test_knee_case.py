@@ -86,6 +86,7 @@ BAD = [
     (('master = "femur"', 'master = "femur"\nsmoothing_radius_m = 0.01'), "contact[0].smoothing_radius_m", "muscle-muscle"),
     (('master = "femur"', 'master = "femur"\nboundary_cut_m = 0.003'), "contact[0].boundary_cut_m", "needs smooth_master"),
     (('master = "femur"', 'master = "femur"\nboundary_cut_m = -0.003'), "contact[0].boundary_cut_m", "positive length"),
+    (('master = "femur"', 'master = "femur"\nframe_refreshes = 5'), "contact[0].frame_refreshes", "needs smooth_master"),
     (("[knee]", "volume_tolerance = 0.0\n[knee]"), "volume_tolerance", "fraction in (0, 0.5)"),
     (("[knee]", "volume_tolerance = 1.0\n[knee]"), "volume_tolerance", "fraction in (0, 0.5)"),
     (("[knee]", "volume_max_updates = 5\n[knee]"), "volume_max_updates", "needs volume_tolerance"),
@@ -169,6 +170,21 @@ def test_volume_tolerance_adds_the_volume_constraint_after_the_contact_terms(tmp
     assert (last.tolerance, last.max_updates, last.depth) == (0.01, 7, 3)
     assert last not in kp.contact_terms and len(kp.problem.terms) == len(kp.contact_terms) + 1
     assert not any(isinstance(t, VolumeConstraint) for t in assemble_knee(load_case(RF)).problem.terms)
+
+
+def test_frame_refreshes_reach_the_smoothed_pair(tmp_path):
+    from femuscle.contact.term import DeformableContact
+    from femuscle.knee.assemble import assemble_knee
+
+    text = (CASES / "rf_vi_knee_coarse.toml").read_text()
+    assert text.count("smooth_master = true") == 1
+    p = tmp_path / "c.toml"
+    p.write_text(text.replace("smooth_master = true", "smooth_master = true\nframe_refreshes = 7"))
+    (pair,) = [t for t in assemble_knee(load_case(p)).contact_terms if isinstance(t, DeformableContact)]
+    assert pair.normal_max_updates == 7
+    p.write_text(text.replace("smooth_master = true", "smooth_master = true\nframe_refreshes = -1"))
+    with pytest.raises(CaseError, match="frame_refreshes.*>= 0"):
+        load_case(p)
 
 
 def test_assembled_case_attachments_follow_their_bodies():

@@ -329,7 +329,8 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
                                              penalty_scale=c.penalty_scale, search_radius=c.search_radius_m,
                                              al_tolerance=c.al_tolerance_m, smooth_master=c.smooth_master,
                                              smoothing_radius=c.smoothing_radius_m, second_master=b_,
-                                             boundary_cut=c.boundary_cut_m, name=label)
+                                             boundary_cut=c.boundary_cut_m, normal_max_updates=c.frame_refreshes,
+                                             name=label)
                 term, bad = _without_initial_overlap(
                     lambda bad: make(_drop_nodes(slave, bad), _drop_nodes(master, bad), _drop_nodes(body, bad))
                     if bad.size else make(slave, master, body), x0, c.exclude_initial_overlap)
