@@ -212,9 +212,11 @@ class Model:
     def dilatation(self, u: np.ndarray) -> np.ndarray:
         """Element dilatation theta = v_e / V_e (E,) (current over reference volume, 2 x 2 x 2
         Gauss rule) of the hex8 cells for displacements ``u`` (N, 3) (m)."""
-        x = self.mesh.nodes + u.reshape(-1, 3)
-        F = np.einsum("eai,egaj->egij", x[self.mesh.cells], self.dN)
-        return (np.linalg.det(F) * self.wdet).sum(axis=1) / self.vol0
+        from dataclasses import replace
+
+        from femuscle.mesh.quality import element_volumes
+
+        return element_volumes(replace(self.mesh, nodes=self.mesh.nodes + u.reshape(-1, 3))) / self.vol0
 
     def gauss_output(self, u: np.ndarray, activation: np.ndarray) -> dict[str, np.ndarray]:
         """Per-Gauss-point Cauchy stress (Pa), J, fibre stretch |F a0|, current fibre direction,

@@ -123,8 +123,11 @@ class VolumeConstraint:
 
     def volume_error(self, x: np.ndarray) -> float:
         """max |theta_e - 1| over the constrained elements at positions ``x`` (N, 3) (m)."""
-        theta = self.model.dilatation(x - self.model.mesh.nodes)
-        return float(np.abs(theta[self.constrained] - 1.0).max()) if self.constrained.any() else 0.0
+        return self._max_error(self.model.dilatation(x - self.model.mesh.nodes))
+
+    def _max_error(self, theta: np.ndarray) -> float:
+        c = self.constrained
+        return float(np.abs(theta[c] - 1.0).max()) if c.any() else 0.0
 
     def augment(self, x: np.ndarray, time: float) -> bool:
         """At a converged state: when some element's |theta - 1| exceeds the tolerance (and fewer
@@ -135,7 +138,7 @@ class VolumeConstraint:
         theta = model.dilatation(x - model.mesh.nodes)
         if not c.any() or not (theta[c] > 0.0).all():
             return False
-        err = float(np.abs(theta[c] - 1.0).max())
+        err = self._max_error(theta)
         if err <= self.tolerance or self._n_updates >= self.max_updates:
             return False
         _kirchhoff_pressure(theta, model.kinds, model.params, model.mat_of_elem,
