@@ -8,6 +8,7 @@ output for a displacement field. Boundary conditions and loads live in
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -18,6 +19,7 @@ from femuscle.fem.kernels import FULL, Q1P0, element_forces, gauss_point_output
 from femuscle.fem.kernels_q2p1 import element_forces_q2p1, gauss_point_output_q2p1
 from femuscle.materials.kernels import bulk_modulus
 from femuscle.mesh.hexmesh import HexMesh
+from femuscle.mesh.quality import element_volumes
 
 #: formulation name -> the hex8 kernels' pointwise volumetric weight (None: q2p1 has its own kernels)
 FORMULATIONS = {"q1p0": Q1P0, "full": FULL, "q2p1": None}
@@ -212,10 +214,6 @@ class Model:
     def dilatation(self, u: np.ndarray) -> np.ndarray:
         """Element dilatation theta = v_e / V_e (E,) (current over reference volume, 2 x 2 x 2
         Gauss rule) of the hex8 cells for displacements ``u`` (N, 3) (m)."""
-        from dataclasses import replace
-
-        from femuscle.mesh.quality import element_volumes
-
         return element_volumes(replace(self.mesh, nodes=self.mesh.nodes + u.reshape(-1, 3))) / self.vol0
 
     def gauss_output(self, u: np.ndarray, activation: np.ndarray) -> dict[str, np.ndarray]:
