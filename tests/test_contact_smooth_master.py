@@ -204,6 +204,30 @@ def test_flat_master_gap_is_the_distance_to_the_plane():
             np.testing.assert_allclose(grad, [0.0, 0.0, 1.0], atol=1e-12)
 
 
+def test_a_facet_centre_is_seen_only_when_h_reaches_past_its_half_diagonal():
+    """The smoothing radius h must cover the facets: at the centre of a flat square facet of
+    diagonal d its four corners lie d / 2 away (tangentially), each weighs (1 - d^2 / 4 h^2)^3,
+    and the four sum to the fade threshold 1/2 at h = d / sqrt(2). Above it the slave sees the
+    plane exactly; below it the gap fades towards the normal reach and a slave inside the
+    master is not pressed at all (the twenty-eighth session found an RF node 0.52 mm inside the
+    VI this way, in the middle of a VI facet stretched to 15 mm with h = 10 mm;
+    docs/knee_notebook.md). The next vertices are 1.58 facet edges away, outside h here."""
+    mesh, master, s = _box_and_point(n=6)
+    d = np.sqrt(2.0) * L / 6  # the facet diagonal
+    x = mesh.nodes.copy()
+    depth = -0.02 * L
+    x[s] = (2.5 / 6 * L, 2.5 / 6 * L, L + depth)  # over the centre of an interior top facet
+    g, grad, ok = _gap(master, x, s, h=0.75 * d, slave_normal=(0, 0, -1))
+    assert ok and g == pytest.approx(depth, abs=1e-12 * L)
+    np.testing.assert_allclose(grad, [0.0, 0.0, 1.0], atol=1e-12)
+    g, _, ok = _gap(master, x, s, h=0.65 * d, slave_normal=(0, 0, -1))
+    assert ok and g > 0.0  # inside the master, yet no penetration: the blend has a hole here
+    # off the centre, towards a corner, the same radius sees the plane again
+    x[s] = (2.2 / 6 * L, 2.2 / 6 * L, L + depth)
+    g, _, ok = _gap(master, x, s, h=0.65 * d, slave_normal=(0, 0, -1))
+    assert ok and g == pytest.approx(depth, abs=1e-12 * L)
+
+
 def test_force_turns_continuously_round_a_convex_edge():
     """A slave node at 0.1 L from the box's edge x = L, z = L, swept round it from just above
     the top face through the inside of the corner to just outside the side face: the blended
@@ -255,6 +279,9 @@ def test_normals_refresh_after_convergence_and_bad_values():
     xb = x0.copy()
     xb[b.nodes, 2] += 0.05 * (xb[b.nodes, 0] - xb[b.nodes, 0].mean())
     assert term.augment(xb, 0.0) is True and term.n_normal_updates == 1
+    # the log names the master node whose normal turned most
+    assert "master normals turned by up to" in term.last_update
+    assert int(term.last_update.split("(node ")[1].rstrip(")")) in b.nodes
     assert term.augment(xb, 0.0) is False
     term.evaluate(xb, 0.0)  # the summary is of the last evaluated state
     assert term.step_summary()["normal_updates"] == 1

@@ -690,11 +690,16 @@ class DeformableContact(_ContactTerm):
             return True
         # master normals only (the slave normals enter through the facing weight, whose ramp
         # is 60 deg wide); 1 - cos(angle) compared, no arccos round-off near 0
-        cos_min = min(float(np.min(np.einsum("ij,ij->i", a[0], b[0])))
-                      for a, b in zip(new, self._frames))
+        cos_min, at = 1.0, -1
+        for (s, m), a, b in zip(self.sides, new, self._frames):
+            c = np.einsum("ij,ij->i", a[0], b[0])
+            k = int(np.argmin(c))
+            if c[k] < cos_min:
+                cos_min, at = float(c[k]), int(m.nodes[k])
         turned = float(np.arccos(np.clip(cos_min, -1.0, 1.0)))
         refresh = 1.0 - cos_min > 1.0 - np.cos(self.normal_tolerance)
-        why = f"master normals turned by up to {np.degrees(turned):.2f} deg"
+        # the node whose normal turned most: where the master surface changes fastest
+        why = f"master normals turned by up to {np.degrees(turned):.2f} deg (node {at})"
         shift = self._frame_shift(x, time, new)
         if not refresh and self.al_tolerance is not None and shift > self.al_tolerance:
             # the curvatures can go stale while the normals barely turn (the RF rolling over the
