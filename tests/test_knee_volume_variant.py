@@ -1,8 +1,10 @@
 """The coarse rf_vi with the element volumes held, end to end through the CLI, in both ways:
 cases/rf_vi_knee_volume_coarse.toml (PHYSICS.md's rule K >= S_max / (3 tol): muscle 8e8 Pa, tendon
 and aponeurosis 4e9 Pa) and cases/rf_vi_knee_volume_al_coarse.toml (volume multipliers with
-volume_tolerance = 0.01 and K = 2e8 Pa; docs/knee_notebook.md "Volume multipliers"). Marked slow
-(about 2 min each with two threads; ``python -m pytest -m slow tests/test_knee_volume_variant.py``).
+volume_tolerance = 0.01 and K = 2e8 Pa; docs/knee_notebook.md "Volume multipliers"), and the same
+multipliers on the default mesh, cases/rf_vi_knee_volume_al.toml (docs/knee_notebook.md "The hole in
+the blend"). Marked slow (the coarse ones about 2 min each with two threads, the default-mesh one
+about 50 min; ``python -m pytest -m slow tests/test_knee_volume_variant.py``).
 
 Each must reach 100 deg with the element dilatation theta within 1 % of 1 in every element of
 every kept state (the Q1P0 element's volume variable; the shipped rf_vi_knee_coarse.toml reaches
@@ -27,11 +29,13 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module", params=["rf_vi_knee_volume_coarse", "rf_vi_knee_volume_al_coarse"])
+@pytest.fixture(scope="module", params=["rf_vi_knee_volume_coarse", "rf_vi_knee_volume_al_coarse",
+                                        "rf_vi_knee_volume_al"])
 def run(request, tmp_path_factory):
     out = tmp_path_factory.mktemp("volume") / "run"
     r = subprocess.run([sys.executable, "-m", "femuscle.cli", "run", str(ROOT / "cases" / f"{request.param}.toml"),
-                        "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=1800)
+                        "--out", str(out), "--quiet"], capture_output=True, text=True,
+                       timeout=3 * 3600 if request.param == "rf_vi_knee_volume_al" else 1800)
     return r, json.loads((out / "summary.json").read_text()), out
 
 
