@@ -211,7 +211,8 @@ def test_a_facet_centre_is_seen_only_when_h_reaches_past_its_half_diagonal():
     plane exactly; below it the gap fades towards the normal reach and a slave inside the
     master is not pressed at all (the twenty-eighth session found an RF node 0.52 mm inside the
     VI this way, in the middle of a VI facet stretched to 15 mm with h = 10 mm;
-    docs/knee_notebook.md). The next vertices are 1.58 facet edges away, outside h here."""
+    docs/knee_notebook.md "The hole in the blend"). The next vertices are 1.58 facet edges away,
+    outside h here."""
     mesh, master, s = _box_and_point(n=6)
     d = np.sqrt(2.0) * L / 6  # the facet diagonal
     x = mesh.nodes.copy()

@@ -1,4 +1,4 @@
-"""The coarse rf_vi with the element volumes held, end to end through the CLI, in both ways:
+"""The rf_vi with the element volumes held, end to end through the CLI: the coarse mesh in both ways,
 cases/rf_vi_knee_volume_coarse.toml (PHYSICS.md's rule K >= S_max / (3 tol): muscle 8e8 Pa, tendon
 and aponeurosis 4e9 Pa) and cases/rf_vi_knee_volume_al_coarse.toml (volume multipliers with
 volume_tolerance = 0.01 and K = 2e8 Pa; docs/knee_notebook.md "Volume multipliers"), and the same
