@@ -204,7 +204,7 @@ def test_flat_master_gap_is_the_distance_to_the_plane():
             np.testing.assert_allclose(grad, [0.0, 0.0, 1.0], atol=1e-12)
 
 
-def test_a_facet_centre_is_seen_only_when_h_reaches_past_its_half_diagonal():
+def test_a_facet_centre_is_seen_only_when_h_is_at_least_its_diagonal_over_sqrt2():
     """The smoothing radius h must cover the facets: at the centre of a flat square facet of
     diagonal d its four corners lie d / 2 away (tangentially), each weighs (1 - d^2 / 4 h^2)^3,
     and the four sum to the fade threshold 1/2 at h = d / sqrt(2). Above it the slave sees the
