@@ -171,6 +171,52 @@ def test_interrupted_run_records_interrupted_and_keeps_its_steps(tmp_path, monke
     assert entries[-1][0] == pytest.approx(s["last_knee_flexion_deg"]) and s["last_knee_flexion_deg"] > 0.0
 
 
+def test_a_run_resumed_inside_the_flexion_takes_the_uninterrupted_runs_increments(tmp_path, monkeypatch):
+    """A run stopped (Ctrl-C) inside the flexion step and resumed goes on with the increment it had
+    reached (saved in the checkpoint as ``next_dt``), not with ``step_deg``: the resumed run's
+    knee angles are the uninterrupted run's, state for state, and so is its end state. (Until the
+    twenty-ninth session a resume restarted at ``step_deg``; docs/knee_notebook.md.)"""
+    from femuscle.knee.outputs import KneeOutputs
+
+    def case(name):
+        p = _case(tmp_path, 10.0, name)
+        text = p.read_text()
+        assert text.count("step_deg = 5.0") == 1
+        text = text.replace("step_deg = 5.0", "step_deg = 1.0")  # room to grow: 1, 1.5, 2.25, ...
+        assert text.count("[solver]\n") == 1
+        p.write_text(text.replace("[solver]\n", "[solver]\nopt_iter = 50\n"))  # every increment lets the next grow
+        return p
+
+    full = tmp_path / "full"
+    assert main(["run", str(case("c.toml")), "--out", str(full), "--quiet"]) == 0
+    angles = [t for t, _ in read_pvd(full / "run.pvd")]  # the activated 0 deg state, then each flexion state
+    assert angles[0] == 0.0
+    inc = np.diff(angles)
+    assert inc.size >= 4 and inc[2] > inc[0] * 1.2  # the increments grew: a restart at 1 deg differs
+
+    orig = KneeOutputs.on_step
+    times = []
+
+    def on_step(self, res, solver=None):
+        orig(self, res, solver)
+        times.append(res.time)
+        if sum(1 for t in times if t > 1.0) == 2:  # load parameter = 1 + knee angle (deg)
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(KneeOutputs, "on_step", on_step)
+    out = tmp_path / "resumed"
+    assert main(["run", str(case("c.toml")), "--out", str(out), "--quiet"]) == 130
+    with np.load(out / "checkpoint" / "state.npz") as ck:
+        assert float(ck["next_dt"]) == pytest.approx(inc[2])
+    monkeypatch.setattr(KneeOutputs, "on_step", orig)
+    assert main(["run", str(case("c.toml")), "--out", str(out), "--quiet", "--resume"]) == 0
+    resumed = [t for t, _ in read_pvd(out / "run.pvd")]
+    np.testing.assert_allclose(resumed, angles, atol=1e-9)
+    a = np.load(out / "checkpoint" / "state.npz")["u"]
+    b = np.load(full / "checkpoint" / "state.npz")["u"]
+    np.testing.assert_allclose(a, b, atol=1e-12)
+
+
 def test_volume_multipliers_hold_every_element_and_survive_a_resume(tmp_path):
     """The activated coarse RF, 0 -> 10 deg, with ``volume_tolerance = 0.002``: every kept state's
     element dilatations (recomputed from the VTU's displacements, not the solver's figure) lie

@@ -199,6 +199,8 @@ class ResultsWriter:
                 for j, arr in enumerate(term.get_state()):
                     extra[f"term{i}_{j}"] = np.asarray(arr)
         extra["n_terms"] = np.array(len(terms))
+        if getattr(res, "next_dt", None) is not None:
+            extra["next_dt"] = np.array(float(res.next_dt))
 
         def _w(tmp: str) -> None:
             with open(tmp, "wb") as fh:
@@ -265,4 +267,5 @@ def load_checkpoint(out_dir: str | os.PathLike):
             term_state.append([d[k] for k in keys] if keys else None)
         return StepResult(index=int(d["index"]), time=float(d["time"]), u=d["u"], reactions={},
                           iterations=0, residual_history=[], activation=d["activation"],
-                          term_state=term_state or None)
+                          term_state=term_state or None,
+                          next_dt=float(d["next_dt"]) if "next_dt" in d.files else None)

@@ -159,6 +159,9 @@ class StepResult:
     inertia: tuple[int, int] | None = None
     #: per force term, the state it needs to resume (e.g. contact multipliers), or None
     term_state: list | None = None
+    #: the increment (load units) the solver takes next from this state, after its growth rule;
+    #: a resumed run starts from it, so that it takes the uninterrupted run's increments
+    next_dt: float | None = None
 
 
 class _Increment(Exception):
@@ -717,6 +720,7 @@ class NewtonSolver:
             t = 0.0
             u = self.problem.prescribed(0.0)
             index = 0
+            resume_dt = None
             act = self.problem.activation_at(0.0)
             R, *_ = self._evaluate(u, 0.0, act, False)
             iters, hist = 0, []
@@ -737,6 +741,7 @@ class NewtonSolver:
             self._emit(first)
         else:
             t, u, index = start.time, start.u.reshape(-1).copy(), start.index
+            resume_dt = start.next_dt
             if start.term_state is not None:
                 for term, st in zip(self.problem.terms, start.term_state):
                     if st is not None and hasattr(term, "set_state"):
@@ -750,14 +755,24 @@ class NewtonSolver:
         except ImportError:  # pragma: no cover - tqdm is a dependency
             bar = None
         try:
+            step_start = 0.0
             for step in steps:
+                begin, step_start = step_start, step.end_time
                 if step.end_time <= t + 1e-12:
                     continue
-                span = step.end_time - t
+                # the whole step's span (also when resumed inside it: the same defaults as the
+                # uninterrupted run)
+                span = step.end_time - min(begin, t)
                 dt = step.dt or span
                 dt_min = step.dt_min or span * 1e-4
                 dt_max = step.dt_max or span
                 self._dt_ref = dt
+                if resume_dt is not None and t > begin + 1e-12 * max(1.0, abs(begin)):
+                    # resumed inside this step: go on with the increment the interrupted run had
+                    # reached (not the step's first one, which would cut back again where the run
+                    # had already cut back), within this case's bounds
+                    dt = min(max(float(resume_dt), dt_min), dt_max)
+                resume_dt = None
                 zeta = s.stabilisation if step.stabilisation is None else float(step.stabilisation)
                 if not (np.isfinite(zeta) and zeta >= 0):
                     raise ParameterError(f"step {step.name!r}: stabilisation must be >= 0, got {zeta}")
@@ -797,6 +812,9 @@ class NewtonSolver:
                     act_now = act
                     R, *_ = self._evaluate(u, t, act_now, False)
                     res = self._make_result(index, t, u, R, iters, hist, act_now)
+                    if iters <= s.opt_iter:
+                        dt = min(dt * s.growth, dt_max)
+                    res.next_dt = float(dt)
                     if info is not None:
                         res.term_summary.update(info)
                         self.log(f"  stabilisation: damping force {info['stabilisation_force']:.3e} N, "
@@ -815,8 +833,6 @@ class NewtonSolver:
                     if bar is not None:
                         bar.n = t
                         bar.refresh()
-                    if iters <= s.opt_iter:
-                        dt = min(dt * s.growth, dt_max)
         finally:
             if bar is not None:
                 bar.close()
