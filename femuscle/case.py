@@ -544,6 +544,10 @@ class ContactSpec:
     #: smooth_master only: refreshes of the master's frames after convergence per step at most
     #: (femuscle.contact.term.DeformableContact normal_max_updates; default 3)
     frame_refreshes: int = 3
+    #: smooth_master only: each master vertex's radius grows with its facets (0.8 x its longest
+    #: adjacent facet diagonal, at least smoothing_radius_m) up to this (m); default: one radius
+    #: (femuscle.contact.term.DeformableContact smoothing_radius_max; docs/knee.md)
+    smoothing_radius_max_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -835,6 +839,13 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
             raise c.fail("boundary_cut_m", f"expected a positive length in m, got {cut}")
         if cut is not None and not smooth:
             raise c.fail("boundary_cut_m", "needs smooth_master = true")
+        hmax = c.get("smoothing_radius_max_m", float, None)
+        if hmax is not None and not hmax > 0:
+            raise c.fail("smoothing_radius_max_m", f"expected a positive length in m, got {hmax}")
+        if hmax is not None and not smooth:
+            raise c.fail("smoothing_radius_max_m", "needs smooth_master = true")
+        if hmax is not None and hs is not None and hmax < hs:
+            raise c.fail("smoothing_radius_max_m", f"expected a length >= smoothing_radius_m = {hs:g} m, got {hmax:g}")
         refreshes = c.get("frame_refreshes", int, 3)
         if refreshes < 0:
             raise c.fail("frame_refreshes", f"expected an integer >= 0, got {refreshes}")
@@ -846,7 +857,7 @@ def parse_knee_case(data: dict, path: str = "<case>") -> KneeCase:
                                                "(it is about the slave muscle's surface as the second pass's master)")
         c.finish()
         contacts.append(ContactSpec(slave, master, kind, ps, alt, sr, two, excl, tuple(regions),
-                                    w_range, smooth, hs, border, cut, refreshes))
+                                    w_range, smooth, hs, border, cut, refreshes, hmax))
 
     solver = _read_solver(top)
     out_r = top.table("output", None) or _Reader(path, {}, "output")

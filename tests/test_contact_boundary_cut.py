@@ -120,3 +120,33 @@ def test_a_closed_master_is_unchanged_and_bad_cuts_are_refused():
         _term(block, whole, -1e-3)
     with pytest.raises(ParameterError, match="smoothed master only"):
         DeformableContact(block, whole, two_pass=False, bulk_modulus=1e6, boundary_cut=1e-3)
+
+
+def test_the_outside_check_finds_the_nodes_pressed_past_the_boundary():
+    """``femuscle.contact.overlap.contact_outside``, the outputs' check for contact where nothing
+    touches: without the cut the three bottom nodes 0.4 L = 4 mm past the sheet's edge are
+    pressed while 4 mm outside box A's closed surface, and carry their share of the force (their
+    residuals); with the
+    cut nothing pressed lies outside. The forces add up to the term's own contact force (flat
+    sheet: every pair's force is along z)."""
+    from femuscle.contact.overlap import PairOverlap, boundary_triangles, contact_outside
+
+    mesh, _, sheet, block, bottom = _sheet_and_block()
+    x = mesh.nodes.copy()
+    tri_a = boundary_triangles(mesh, np.arange(18))
+    found, on_past = {}, {}
+    past = bottom[np.isclose(x[bottom, 0], 1.4 * L)]
+    for cut in (None, 0.2 * L):
+        t = _started(block, sheet, cut, x)
+        _, res, _ = t.evaluate(x, 0.0)
+        on_past[cut] = float(np.abs(res.reshape(-1, 3)[past, 2]).sum())  # the force on those nodes
+        check = PairOverlap("B/A", t.passes[0].slave, tri_a, term=t, pass_index=0)
+        r = contact_outside([check], x, 0.0)["B/A"]
+        fz = abs(t.contact_force(x, 0.0, block.nodes)[2])
+        assert r["force_n"] == pytest.approx(fz, rel=1e-9) and fz > 0.0
+        found[cut] = r
+    r = found[None]
+    assert r["max_outside_m"] == pytest.approx(0.4 * L, rel=1e-9) and r["node"] in past
+    assert r["outside_force_n"] == pytest.approx(on_past[None], rel=1e-9)
+    assert 0.2 < r["outside_force_n"] / r["force_n"] < 0.5  # 3 of the 9 pressed nodes
+    assert found[0.2 * L]["outside_force_n"] == 0.0 and found[0.2 * L]["max_outside_m"] < 1e-12

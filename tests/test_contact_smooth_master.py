@@ -50,8 +50,8 @@ def _gap(master, x, slave_id, h, slave_normal):
     sn = np.asarray(slave_normal, dtype=np.float64).reshape(1, 3)
     sn = sn / np.linalg.norm(sn)
     g, valid, _, grad, _, pn = pk.blend_deformable_pairs(
-        x, np.array([slave_id], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc, h, 2 * h,
-        NO_AL, NO_AL, NO_CUT, NO_AL, 0.0)
+        x, np.array([slave_id], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc,
+        np.full(master.nodes.size, 1.0 / h**2), 2 * h, NO_AL, NO_AL, NO_CUT, NO_AL, 0.0)
     return g[0], grad[0, :3], bool(valid[0])
 
 
@@ -127,11 +127,13 @@ def test_active_only_derivatives_give_the_full_assembly():
     assert 0 < n_sel < n_valid
 
 
-def test_kernel_fd_where_the_gap_fades_out_past_the_border():
+@pytest.mark.parametrize("per_vertex", [False, True])
+def test_kernel_fd_where_the_gap_fades_out_past_the_border(per_vertex):
     """Kernel-level finite differences of g, its gradient and Hessian over every pair node, for
     a slave past the border of an open master (the box's top face only), where the weights sum
     to less than b_fade and the gap is blended towards the reach (the fade branch), and for
-    one well inside (the plain branch)."""
+    one well inside (the plain branch); with one smoothing radius, and with a radius of its own
+    per vertex (``smoothing_radius_max``: 0.5-0.7 L here, at random)."""
     box = box_mesh(3, 3, 1, (L, L, L / 3))
     top = np.column_stack([np.arange(9), np.ones(9, dtype=int)])
     mesh = HexMesh(nodes=np.vstack([box.nodes, [[0.0, 0.0, 0.0]]]), cells=box.cells)
@@ -140,6 +142,9 @@ def test_kernel_fd_where_the_gap_fades_out_past_the_border():
     x0 = perturb(mesh.nodes, 0.02 * L, seed=5)
     vn, vc = master.vertex_frames(x0)
     h, r = 0.6 * L, 0.4 * L
+    hv = (np.random.default_rng(7).uniform(0.5 * L, 0.7 * L, master.nodes.size) if per_vertex
+          else np.full(master.nodes.size, h))
+    vih2 = 1.0 / hv**2
     cand = np.arange(master.nodes.size, dtype=np.int64)
     ptr = np.array([0, cand.size], dtype=np.int64)
     sn = np.array([[0.1, 0.0, -1.0]]) / np.hypot(0.1, 1.0)
@@ -150,7 +155,7 @@ def test_kernel_fd_where_the_gap_fades_out_past_the_border():
 
         def kern(xx):
             g, valid, _, grad, hess, pn = pk.blend_deformable_pairs(
-                xx, np.array([s], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc, h, r,
+                xx, np.array([s], dtype=np.int64), sn, ptr, cand, master.nodes, vn, vc, vih2, r,
                 NO_AL, NO_AL, NO_CUT, NO_AL, 0.0)
             return g, grad, hess, valid, pn
 
@@ -161,7 +166,7 @@ def test_kernel_fd_where_the_gap_fades_out_past_the_border():
         un = np.einsum("ij,ij->i", u, vn)
         sv = un + 0.5 * np.einsum("ij,ijk,ik->i", u, vc, u)
         t2 = np.einsum("ij,ij->i", u, u) - un ** 2
-        w = (np.clip(1 - t2 / h ** 2, 0, None) ** 3 * np.clip(1 - sv ** 2 / r ** 2, 0, None) ** 3
+        w = (np.clip(1 - t2 * vih2, 0, None) ** 3 * np.clip(1 - sv ** 2 / r ** 2, 0, None) ** 3
              * np.array([pk.facing_weight(sn[0], n) for n in vn]))
         seen.add(bool(w.sum() < 0.5))
         nodes = pn[0]
@@ -227,6 +232,85 @@ def test_a_facet_centre_is_seen_only_when_h_is_at_least_its_diagonal_over_sqrt2(
     x[s] = (2.2 / 6 * L, 2.2 / 6 * L, L + depth)
     g, _, ok = _gap(master, x, s, h=0.65 * d, slave_normal=(0, 0, -1))
     assert ok and g == pytest.approx(depth, abs=1e-12 * L)
+
+
+def _stretched_box_term(**kw):
+    """The box (6 x 6 x 6 elements, edge L / 6) as a smoothed master with h = 0.95 d0 (d0 its
+    facets' reference diagonal), the far dummy cube's surface as the slave; and the state x with
+    the box stretched 1.6x in x and y (its top facets' diagonals 1.6 d0 > h sqrt(2); their centres
+    0.8 d0 from their corners, within h: weights 0.025 each, sum 0.1) and the dummy
+    cube's first node (outward normal (-1, -1, -1) / sqrt(3): facing the top face) 0.02 L under
+    the centre of an interior top facet."""
+    mesh, master, s = _box_and_point(n=6)
+    far = QuadSurface.from_mesh(mesh, elements=np.array([mesh.n_elements - 1]), name="dummy")
+    d0 = np.sqrt(2.0) * L / 6
+    term = DeformableContact(far, master, two_pass=False, bulk_modulus=K, shear_modulus=MU,
+                             smooth_master=True, smoothing_radius=0.95 * d0, search_radius=0.3 * L, **kw)
+    x = mesh.nodes.copy()
+    box = np.arange(s)
+    x[box, :2] *= 1.6
+    depth = -0.02 * L
+    x[s] = (1.6 * 2.5 / 6 * L, 1.6 * 2.5 / 6 * L, L + depth)
+    return term, master, x, s, d0, depth
+
+
+def test_per_vertex_radii_close_the_hole_of_a_stretched_facet():
+    """With one radius the blend of a master whose facets have stretched past h sqrt(2) has holes
+    (the slave 0.02 L inside, under a facet centre, sees a positive gap: no contact); with
+    ``smoothing_radius_max`` each vertex's radius follows its facets (0.8 x the longest adjacent
+    diagonal, at least h, at most the cap) in the state the frames are taken at, and the same
+    slave sees the plane's exact depth."""
+    term, master, x, s, d0, depth = _stretched_box_term()
+    term.begin_step(x, 0.0)
+    g, valid = term._gaps(x, 0.0)[0]
+    i = int(np.flatnonzero(term.passes[0].slave == s)[0])
+    assert valid[i] and g[i] > 0.0  # inside, and not seen
+    term.evaluate(x, 0.0)
+    assert "max_smoothing_radius" not in term.step_summary()
+    term, master, x, s, d0, depth = _stretched_box_term(smoothing_radius_max=0.05)
+    # the reference: every facet a square of diagonal d0, 0.8 d0 < h: every radius h
+    np.testing.assert_allclose(term.vertex_radii(master, master.ref_nodes), 0.95 * d0, rtol=1e-12)
+    hv = term.vertex_radii(master, x)
+    top = np.abs(x[master.nodes, 2] - L) < 1e-12
+    np.testing.assert_allclose(hv[top], 0.8 * 1.6 * d0, rtol=1e-12)  # the top facets' diagonal 1.6 d0
+    assert np.all(hv >= 0.95 * d0)
+    term.begin_step(x, 0.0)
+    g, valid = term._gaps(x, 0.0)[0]
+    assert valid[i] and g[i] == pytest.approx(depth, abs=1e-12 * L)
+    term.evaluate(x, 0.0)
+    assert term.step_summary()["max_smoothing_radius"] == pytest.approx(hv.max(), rel=1e-12)
+    # the cap: radii never exceed it
+    term, master, x, *_ = _stretched_box_term(smoothing_radius_max=0.9 * 1.6 * 0.8 * d0)
+    assert term.vertex_radii(master, x).max() == pytest.approx(0.9 * 1.6 * 0.8 * d0, rel=1e-12)
+
+
+def test_fd_exact_derivatives_with_per_vertex_radii():
+    """The term's residual and tangent against central differences where the master's vertices
+    have radii of their own (``smoothing_radius_max``; the perturbed blocks' facets differ, so do
+    the radii)."""
+    mesh, ea, eb = two_blocks()
+    x = perturb(mesh.nodes, 0.004 * L, seed=3)
+    a = QuadSurface.from_mesh(mesh, elements=ea, name="A")
+    b = QuadSurface.from_mesh(mesh, elements=eb, name="B")
+    term = DeformableContact(a, b, two_pass=True, bulk_modulus=K, shear_modulus=MU, smooth_master=True,
+                             smoothing_radius=0.5 * b.mean_edge_length(), smoothing_radius_max=10 * L)
+    term.begin_step(x, 0.0)
+    hv = term.vertex_radii(b, x)
+    assert hv.std() > 0.01 * hv.mean() and hv.min() > 0.5 * b.mean_edge_length()
+    e, _, k = term.evaluate(x, 0.0)
+    assert e > 0 and k is not None
+    err_r, err_k, _, k0 = fd_check(term, x, 0.0, h=1e-9)
+    assert err_r < 1e-6 and err_k < 1e-6, (err_r, err_k)
+
+
+def test_smoothing_radius_max_is_checked():
+    mesh, ea, eb = two_blocks()
+    a = QuadSurface.from_mesh(mesh, elements=ea, name="A")
+    b = QuadSurface.from_mesh(mesh, elements=eb, name="B")
+    with pytest.raises(ParameterError, match="smoothed master only"):
+        DeformableContact(a, b, bulk_modulus=K, smoothing_radius_max=L)
+    with pytest.raises(ParameterError, match="smoothing_radius_max must be a length >="):
+        DeformableContact(a, b, bulk_modulus=K, smooth_master=True, smoothing_radius=L, smoothing_radius_max=0.5 * L)
 
 
 def test_force_turns_continuously_round_a_convex_edge():

@@ -87,6 +87,8 @@ BAD = [
     (('master = "femur"', 'master = "femur"\nboundary_cut_m = 0.003'), "contact[0].boundary_cut_m", "needs smooth_master"),
     (('master = "femur"', 'master = "femur"\nboundary_cut_m = -0.003'), "contact[0].boundary_cut_m", "positive length"),
     (('master = "femur"', 'master = "femur"\nframe_refreshes = 5'), "contact[0].frame_refreshes", "needs smooth_master"),
+    (('master = "femur"', 'master = "femur"\nsmoothing_radius_max_m = 0.02'), "contact[0].smoothing_radius_max_m", "needs smooth_master"),
+    (('master = "femur"', 'master = "femur"\nsmoothing_radius_max_m = 0.0'), "contact[0].smoothing_radius_max_m", "positive length"),
     (("[knee]", "volume_tolerance = 0.0\n[knee]"), "volume_tolerance", "fraction in (0, 0.5)"),
     (("[knee]", "volume_tolerance = 1.0\n[knee]"), "volume_tolerance", "fraction in (0, 0.5)"),
     (("[knee]", "volume_max_updates = 5\n[knee]"), "volume_max_updates", "needs volume_tolerance"),
@@ -103,6 +105,21 @@ def test_bad_case_names_file_and_key(tmp_path, edit, key, expect):
     msg = str(info.value)
     assert str(p) in msg and key in msg and expect in msg, msg
     assert "\n" not in msg
+
+
+def test_smoothing_radius_max_below_the_radius_is_rejected(tmp_path):
+    """In the rf_vi pair (smooth_master, smoothing_radius_m = 10 mm) a cap below the radius is an
+    error naming the key; a cap above it loads and reaches the contact spec."""
+    text = (CASES / "rf_vi_knee.toml").read_text()
+    assert text.count("smoothing_radius_m = 0.010\n") == 1
+    p = tmp_path / "case.toml"
+    p.write_text(text.replace("smoothing_radius_m = 0.010\n", "smoothing_radius_m = 0.010\nsmoothing_radius_max_m = 0.008\n"))
+    with pytest.raises(CaseError) as info:
+        load_case(p)
+    msg = str(info.value)
+    assert "smoothing_radius_max_m" in msg and ">= smoothing_radius_m" in msg and str(p) in msg, msg
+    p.write_text(text.replace("smoothing_radius_m = 0.010\n", "smoothing_radius_m = 0.010\nsmoothing_radius_max_m = 0.02\n"))
+    assert [c.smoothing_radius_max_m for c in load_case(p).contact if c.smooth_master] == [0.02]
 
 
 def test_empty_attachment_set_is_rejected_before_anything_is_written(tmp_path):

@@ -94,16 +94,47 @@ def depth_inside(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray
     return depth
 
 
+def distance_outside(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """How far (m, >= 0; 0 inside) each point (P, 3) lies outside the closed surface (vertices,
+    triangles): the mirror of :func:`depth_inside`, by the same winding-number test."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if pts.shape[0] == 0:
+        return np.zeros(0)
+    surf = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(triangles, dtype=np.int64),
+                           process=False)
+    if not surf.is_watertight:
+        raise ContactError("distance_outside: the surface is not closed (an edge does not have exactly two triangles)")
+    if surf.volume < 0.0:
+        surf = trimesh.Trimesh(surf.vertices, surf.faces[:, ::-1], process=False)
+    inside = winding_numbers(pts, np.ascontiguousarray(surf.vertices, dtype=np.float64),
+                             np.ascontiguousarray(surf.faces, dtype=np.int64)) > 0.5
+    dist = np.zeros(pts.shape[0])
+    if (~inside).any():
+        dist[~inside] = np.abs(signed_distance(pts[~inside], surf))
+    return dist
+
+
+#: a pressed slave node farther than this (m) outside the body it presses on counts as pressed
+#: where nothing touches it (:func:`contact_outside`): some ten times the penetrations the AL
+#: updates leave (al_tolerance_m = 0.2 mm in the knee cases)
+OUTSIDE_DISTANCE_M = 1.0e-3
+
+
 @dataclass(frozen=True)
 class PairOverlap:
     """One side of a contact pair: ``slave_nodes`` (global ids) checked against the closed
     surface of the master, given by ``master_triangles`` over mesh nodes (a muscle) or by a
-    bone (``bone``: its name; the triangles are then the bone's, over its own vertices)."""
+    bone (``bone``: its name; the triangles are then the bone's, over its own vertices).
+
+    For a muscle pair, ``term`` and ``pass_index`` name the contact term and the pass whose
+    slaves press on this master (None: not checked by :func:`contact_outside`)."""
 
     label: str
     slave_nodes: np.ndarray
     master_triangles: np.ndarray
     bone: str | None = None
+    term: object = None
+    pass_index: int | None = None
 
     def depths(self, x: np.ndarray, bone_vertices: np.ndarray | None = None) -> np.ndarray:
         """Depth (m) of every slave node inside the master at mesh positions x (N, 3) (and, for
@@ -124,4 +155,30 @@ def max_overlap(checks: list[PairOverlap], x: np.ndarray, bones: dict[str, np.nd
         if d.size and d.max() > out[c.label][0]:
             k = int(np.argmax(d))
             out[c.label] = (float(d[k]), int(c.slave_nodes[k]))
+    return out
+
+
+def contact_outside(checks: list[PairOverlap], x: np.ndarray, time: float,
+                    threshold: float = OUTSIDE_DISTANCE_M) -> dict[str, dict[str, float]]:
+    """The other half of the independent check, for muscle pairs: where the contact presses
+    slave nodes that do not touch the other body. Per check label (both passes of a pair
+    together): ``force_n`` the normal force (N) on all pressed slaves, ``outside_force_n`` the
+    part on slaves more than ``threshold`` (m) outside the closed surface of the body they press
+    on, ``max_outside_m`` the largest distance outside of any pressed slave and ``node`` its id
+    (-1 when none is pressed). A smoothed master's vertex quadrics reach up to the smoothing
+    radius past an open boundary of its surface (docs/knee_notebook.md "The hole in the
+    blend": "phantom" contact); a facet master presses only within its facets' reach."""
+    out: dict[str, dict[str, float]] = {}
+    for c in checks:
+        if c.term is None or c.pass_index is None:
+            continue
+        slaves, f = c.term.slave_forces(x, time)[c.pass_index]
+        on = f > 0.0
+        d = distance_outside(x[slaves[on]], x, c.master_triangles)
+        r = out.setdefault(c.label, {"force_n": 0.0, "outside_force_n": 0.0, "max_outside_m": 0.0, "node": -1})
+        r["force_n"] += float(f[on].sum())
+        r["outside_force_n"] += float(f[on][d > threshold].sum())
+        if d.size and (r["node"] < 0 or d.max() > r["max_outside_m"]):
+            k = int(np.argmax(d))
+            r["max_outside_m"], r["node"] = float(d[k]), int(slaves[on][k])
     return out

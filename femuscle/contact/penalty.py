@@ -485,7 +485,7 @@ def facing_weight(ns, nv):
 
 @nb.njit(cache=True, parallel=True)
 def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, vnormals, vcurv,
-                           h, r, lam, eps, bnormals, boffsets, b_cut, b_fade=0.5):
+                           vih2, r, lam, eps, bnormals, boffsets, b_cut, b_fade=0.5):
     """Gaps of slave nodes against a deformable master smoothed by the vertex blend of
     :func:`blend_gap`, with the master vertices moving and their normals n_i and curvature
     tensors C_i held fixed (``vnormals``, ``vcurv``: computed from the master's shape at the
@@ -511,8 +511,10 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
     a slave would be pressed by a surface that is not there. b_cut = 0: no cut.
 
     slave (n,) global ids; cand_ptr/cand_idx (CSR) rows of ``vert_nodes`` (V,) (global ids of
-    the master vertices) per slave. Where the weights sum to less than ``b_fade`` the gap fades
-    smoothly to r (:func:`_fade_out`).
+    the master vertices) per slave. ``vih2`` (V,): each master vertex's 1/h^2 (1/m^2), h its
+    tangential smoothing radius (one value for all: the fixed radius; or per vertex, held fixed
+    in a solve like the normals: ``DeformableContact(smoothing_radius_max=...)``). Where the
+    weights sum to less than ``b_fade`` the gap fades smoothly to r (:func:`_fade_out`).
 
     lam, eps (n,): the pairs' AL multipliers (N) and penalties (N/m); then derivatives are
     computed only for the active pairs (lam - eps g > 0: the only ones the energy and tangent
@@ -525,7 +527,6 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
     gradient and Hessian. Without lam, eps: sel = all n slaves (rows without a gap are zero).
     """
     n = slave.size
-    ih2 = 1.0 / (h * h)
     ir2 = 1.0 / (r * r)
     # pass 1: the contributing candidates (w > 0) per slave, to size the pair arrays (their
     # facing factors are kept for pass 2; 0: the candidate does not contribute), and each
@@ -551,9 +552,9 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
             for k in range(3):
                 u[k] = xs[k] - x[vert_nodes[vi], k]
             if _outside_support(u[0], u[1], u[2], vnormals[vi, 0], vnormals[vi, 1], vnormals[vi, 2],
-                                ih2):
+                                vih2[vi]):
                 continue
-            w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, wk[0], wk[1], wm,
+            w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], vih2[vi], ir2, wk[0], wk[1], wm,
                                  wk[2], wk[3])
             if w > 0.0 and b_cut > 0.0:
                 w *= _boundary_cut(u, bnormals[vi], boffsets[vi], b_cut)[0]
@@ -609,7 +610,7 @@ def blend_deformable_pairs(x, slave, snormals, cand_ptr, cand_idx, vert_nodes, v
             vi = cand_idx[c]
             for k in range(3):
                 u[k] = xs[k] - x[vert_nodes[vi], k]
-            w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], ih2, ir2, dw, ds, d2w, gza, gzb)
+            w, s = _blend_vertex(u, vnormals[vi], vcurv[vi], vih2[vi], ir2, dw, ds, d2w, gza, gzb)
             if b_cut > 0.0:
                 psi, g1, g2 = _boundary_cut(u, bnormals[vi], boffsets[vi], b_cut)
                 if psi < 1.0:

@@ -203,6 +203,19 @@ class QuadSurface:
         edge = float(np.linalg.norm(np.roll(xf, -1, axis=1) - xf, axis=2).mean())
         return vn, vertex_curvatures(v, tris, vn, 0.5 / edge)
 
+    def vertex_diagonals(self, x: np.ndarray) -> np.ndarray:
+        """(n_surface_nodes,) the longest facet diagonal (m) among each vertex's adjacent facets
+        in configuration ``x`` (N, 3), in the order of ``self.nodes``: what a vertex blend's
+        smoothing radius must cover so that no facet centre falls out of its corners' support
+        (``DeformableContact(smoothing_radius_max=...)``)."""
+        loc = np.searchsorted(self.nodes, self.faces)
+        xf = np.asarray(x, dtype=np.float64)[self.faces]
+        d = np.maximum(np.linalg.norm(xf[:, 2] - xf[:, 0], axis=1), np.linalg.norm(xf[:, 3] - xf[:, 1], axis=1))
+        out = np.zeros(self.nodes.size)
+        for k in range(4):
+            np.maximum.at(out, loc[:, k], d)
+        return out
+
     def boundary_frames(self, x: np.ndarray, vnormals: np.ndarray, reach: float,
                         ) -> tuple[np.ndarray, np.ndarray]:
         """Where the surface has an open boundary: for every vertex within ``reach`` (m) of a

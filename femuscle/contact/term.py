@@ -99,6 +99,11 @@ def _make_pass(surface: QuadSurface, nodes: np.ndarray | None, penalty: float | 
 
 
 _NO_WIDTH = np.zeros(0, dtype=np.int64)  # assemble_pairs: every column of pair_nodes in use
+#: a smoothed master vertex's radius per longest adjacent facet diagonal with
+#: ``smoothing_radius_max``: at the centre of a rectangular facet of diagonal d the four corners'
+#: weights (1 - (d/2)^2 / h^2)^3 sum to 1/2 (the fade threshold) at h = d / sqrt(2) = 0.707 d and to
+#: 4 (1 - 1 / 2.56)^3 = 0.91 at h = 0.8 d (docs/knee_notebook.md "The hole in the blend")
+RADIUS_PER_DIAGONAL = 0.8
 
 
 class _ContactTerm(abc.ABC):
@@ -325,6 +330,14 @@ class _ContactTerm(abc.ABC):
                 pen = max(pen, float(np.max(-g[valid])))
         return gap, pres, pen, nact
 
+    def slave_forces(self, x: np.ndarray, time: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per pass: its slave node ids (n,) and the normal force (n,) (N) each receives at
+        positions ``x``, max(lam - eps g, 0) (0 where a node has no master point), with the
+        multipliers, penalties and (smoothed master) frames the term holds."""
+        x = self._check_x(x)
+        return [(ps.slave, np.where(valid, np.maximum(ps.lam - ps.eps * g, 0.0), 0.0))
+                for ps, (g, valid) in zip(self.passes, self._gaps(x, time))]
+
     def point_data(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """``contact_gap`` (N,) (m; NaN where a node has no master point within the search
         radius) and ``contact_pressure`` (N,) (Pa) at the time of the last step seen."""
@@ -487,6 +500,15 @@ class DeformableContact(_ContactTerm):
     smoothing_radius (m): the blend's tangential radius h (default twice the master's mean
     facet edge).
 
+    ``smoothing_radius_max`` (m, smoothed master only; default None: every vertex has radius
+    h): each master vertex's radius is taken, with its normal, as
+    ``RADIUS_PER_DIAGONAL`` (0.8) x the longest diagonal of its adjacent facets in the state
+    the frames are taken at (:meth:`QuadSurface.vertex_diagonals`), at least h and at most
+    this. With one radius a facet stretched past a diagonal of h sqrt(2) has a hole at its
+    centre: its corners' weights there sum to less than the fade threshold 1/2 and a slave
+    inside the master is not pressed (docs/knee_notebook.md "The hole in the blend"); with
+    0.8 x the diagonal they sum to >= 0.9 at the centre of any rectangular facet.
+
     ``second_master``: the slave side's surface as the symmetric pass's master (default: the
     slave surface itself). It must hold every slave facet and may hold more: where a region of
     the slave muscle is left out of contact (its nodes no slaves, e.g. a tendon), the facets of
@@ -509,10 +531,14 @@ class DeformableContact(_ContactTerm):
                  al_max_iter: int = 20, smooth_master: bool = False,
                  smoothing_radius: float | None = None, normal_tolerance: float = 0.02,
                  normal_max_updates: int = 3, second_master: QuadSurface | None = None,
-                 boundary_cut: float | None = None, name: str | None = None) -> None:
+                 boundary_cut: float | None = None, smoothing_radius_max: float | None = None,
+                 name: str | None = None) -> None:
         name = name or f"contact({slave_surface.name}/{master_surface.name})"
         if boundary_cut is not None and not smooth_master:
             raise ParameterError(f"{name}: boundary_cut applies to the smoothed master only (smooth_master=True)")
+        if smoothing_radius_max is not None and not smooth_master:
+            raise ParameterError(f"{name}: smoothing_radius_max applies to the smoothed master only "
+                                 "(smooth_master=True)")
         second_master = slave_surface if second_master is None else second_master
         for s in (slave_surface, master_surface, second_master):
             if not isinstance(s, QuadSurface):
@@ -557,12 +583,19 @@ class DeformableContact(_ContactTerm):
                 if not (np.isfinite(v) and v > 0):
                     raise ParameterError(f"{name}: {lab} must be > 0, got {v}")
             self.smoothing_radius = h
+            hmax = None if smoothing_radius_max is None else float(smoothing_radius_max)
+            if hmax is not None and not (np.isfinite(hmax) and hmax >= h):
+                raise ParameterError(f"{name}: smoothing_radius_max must be a length >= the smoothing radius "
+                                     f"{h:g} m, got {smoothing_radius_max}")
+            #: the per-vertex radii's cap (None: one radius h for every vertex)
+            self.smoothing_radius_max = hmax
             self.normal_tolerance = float(normal_tolerance)
             bc = 0.0 if boundary_cut is None else float(boundary_cut)
             if not (np.isfinite(bc) and bc >= 0.0):
                 raise ParameterError(f"{name}: boundary_cut must be a length >= 0 in m, got {boundary_cut}")
             self.boundary_cut = bc
-            self._searches = [DeformableVertexSearch(m.nodes, ps.slave, float(np.hypot(h, r)),
+            h_reach = h if hmax is None else hmax  # the largest radius any vertex can take
+            self._searches = [DeformableVertexSearch(m.nodes, ps.slave, float(np.hypot(h_reach, r)),
                                                      search_margin * r)
                               for (s, m), ps in zip(sides, passes)]
             self.normal_max_updates = int(normal_max_updates)
@@ -580,18 +613,31 @@ class DeformableContact(_ContactTerm):
             self._searches = [DeformableSearch(m.faces, ps.slave, r, search_margin * r)
                               for (s, m), ps in zip(sides, passes)]
 
+    def vertex_radii(self, m: QuadSurface, x: np.ndarray) -> np.ndarray:
+        """(V,) the smoothing radius (m) of each vertex of master surface ``m`` in configuration
+        ``x``: h, or with ``smoothing_radius_max`` RADIUS_PER_DIAGONAL x its longest adjacent
+        facet diagonal, clipped to [h, smoothing_radius_max]."""
+        h = self.smoothing_radius
+        if self.smoothing_radius_max is None:
+            return np.full(m.nodes.size, h)
+        return np.clip(RADIUS_PER_DIAGONAL * m.vertex_diagonals(x), h, self.smoothing_radius_max)
+
     def _master_frames(self, x: np.ndarray) -> list[tuple[np.ndarray, ...]]:
-        """Per side: master vertex normals and curvatures, the slave nodes' normals, and the
-        master's boundary frames (normals, offsets; empty arrays without ``boundary_cut``)."""
+        """Per side: master vertex normals and curvatures, the slave nodes' normals, the
+        master's boundary frames (normals, offsets; empty arrays without ``boundary_cut``) and
+        its vertices' 1/h^2 (1/m^2; :meth:`vertex_radii`)."""
         out = []
         for (s, m), ps in zip(self.sides, self.passes):
             vn, vc = m.vertex_frames(x)
             sn, _ = s.vertex_frames(x, curvature=False)
+            hv = self.vertex_radii(m, x)
             if self.boundary_cut > 0.0:
-                bn, bo = m.boundary_frames(x, vn, self.smoothing_radius)
+                # every vertex whose support can reach past the boundary
+                bn, bo = m.boundary_frames(x, vn, float(hv.max()))
             else:
                 bn, bo = np.zeros((0, 3)), np.zeros(0)
-            out.append((vn, vc, np.ascontiguousarray(sn[np.searchsorted(s.nodes, ps.slave)]), bn, bo))
+            out.append((vn, vc, np.ascontiguousarray(sn[np.searchsorted(s.nodes, ps.slave)]), bn, bo,
+                        1.0 / (hv * hv)))
         return out
 
     def _pairs(self, x: np.ndarray, time: float):
@@ -626,7 +672,7 @@ class DeformableContact(_ContactTerm):
         out = []
         for k, ((s, m), ps, se) in enumerate(zip(self.sides, self.passes, self._searches)):
             se.update(x)
-            vn, vc, sn, bn, bo = self._frames[k]
+            vn, vc, sn, bn, bo, vih2 = self._frames[k]
             if derivs == "all":
                 lam = eps = np.zeros(0)
             elif derivs == "active":
@@ -634,7 +680,7 @@ class DeformableContact(_ContactTerm):
             else:  # lam - eps g > 0 for no pair
                 lam = eps = np.zeros(ps.slave.size)
             g, valid, sel, grad, hess, pn = pk.blend_deformable_pairs(
-                x, ps.slave, sn, se.ptr, se.idx, m.nodes, vn, vc, self.smoothing_radius,
+                x, ps.slave, sn, se.ptr, se.idx, m.nodes, vn, vc, vih2,
                 self.search_radius, lam, eps, bn, bo, self.boundary_cut)
             out.append((g, grad, hess, valid, pn, sel))
         return out
@@ -725,6 +771,9 @@ class DeformableContact(_ContactTerm):
         if self.smooth_master:
             out["normal_updates"] = float(self._n_normal)
             out["max_normal_lag"] = float(self._normal_lag)
+            if self.smoothing_radius_max is not None and self._frames is not None:
+                # the largest radius of the held frames (m): how far the facets have stretched
+                out["max_smoothing_radius"] = float(max(1.0 / np.sqrt(f[5].min()) for f in self._frames))
             # the held frames' error at the accepted state, as a gap (m): the master's normals
             # and curvatures taken at this state would move some slave's contact by this much
             # (found by the last augment at this state; computed here when there was none, e.g.

@@ -330,7 +330,7 @@ def assemble_knee(case: KneeCase) -> KneeProblem:
                                              al_tolerance=c.al_tolerance_m, smooth_master=c.smooth_master,
                                              smoothing_radius=c.smoothing_radius_m, second_master=b_,
                                              boundary_cut=c.boundary_cut_m, normal_max_updates=c.frame_refreshes,
-                                             name=label)
+                                             smoothing_radius_max=c.smoothing_radius_max_m, name=label)
                 term, bad = _without_initial_overlap(
                     lambda bad: make(_drop_nodes(slave, bad), _drop_nodes(master, bad), _drop_nodes(body, bad))
                     if bad.size else make(slave, master, body), x0, c.exclude_initial_overlap)
@@ -409,8 +409,10 @@ def _overlap_checks(case, blocks, mesh: HexMesh, terms, bone_of, attached: np.nd
         # tendons merge they are one body, not two in contact)
         slave_body = np.setdiff1d(blocks[c.slave].elements,
                                   _excluded_elements(blocks[c.slave], c.exclude_regions, label, c.exclude_w_range))
-        out.append(PairOverlap(label, term.passes[0].slave, boundary_triangles(mesh, blocks[c.master].elements)))
-        out.append(PairOverlap(label, term.sides[0][1].nodes, boundary_triangles(mesh, slave_body)))
+        out.append(PairOverlap(label, term.passes[0].slave, boundary_triangles(mesh, blocks[c.master].elements),
+                               term=term, pass_index=0))
+        out.append(PairOverlap(label, term.sides[0][1].nodes, boundary_triangles(mesh, slave_body),
+                               term=term, pass_index=1 if c.two_pass else None))
     return out
 
 

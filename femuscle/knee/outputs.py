@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from femuscle.analysis.excursions import excursion, max_excursion, moment_arm, part_changes
-from femuscle.contact.overlap import max_overlap
+from femuscle.contact.overlap import OUTSIDE_DISTANCE_M, contact_outside, max_overlap
 from femuscle.fem.assembly import scatter_vector
 from femuscle.io.atomic import write_atomic, write_text_atomic
 from femuscle.knee.assemble import REGIONS, KneeProblem, knee_deg
@@ -182,6 +182,20 @@ class KneeOutputs:
         return out
 
     @staticmethod
+    def _outside_summary(states: list[dict]) -> dict[str, dict[str, float]]:
+        out: dict[str, dict[str, float]] = {}
+        for st in states:
+            for label, r in st.get("contact_outside", {}).items():
+                o = out.setdefault(label, {"outside_force_n_max": 0.0, "at_knee_flexion_deg": None,
+                                           "outside_share": 0.0, "max_outside_m": 0.0})
+                if o["at_knee_flexion_deg"] is None or r["outside_force_n"] > o["outside_force_n_max"]:
+                    o["outside_force_n_max"] = r["outside_force_n"]
+                    o["at_knee_flexion_deg"] = st["knee_flexion_deg"]
+                    o["outside_share"] = r["outside_force_n"] / r["force_n"] if r["force_n"] > 0 else 0.0
+                o["max_outside_m"] = max(o["max_outside_m"], r["max_outside_m"])
+        return out
+
+    @staticmethod
     def _volume_summary(states: list[dict]) -> dict[str, dict[str, float]]:
         regions = [r for r in REGIONS if any(r in s.get("volume", {}) for s in states)]
         out = {}
@@ -210,6 +224,17 @@ class KneeOutputs:
                                       else "body it presses on"))
         return out
 
+    def _outside(self, x: np.ndarray, t: float) -> dict[str, dict[str, float]]:
+        """Muscle pairs: the force on pressed slaves that lie more than 1 mm outside the body
+        they press on (femuscle.contact.overlap.contact_outside); logged where there is any."""
+        out = contact_outside(self.kp.overlap_checks, x, t)
+        for label, r in out.items():
+            if r["outside_force_n"] > 0.0:
+                self.writer.on_log(f"  outside check: {label}: {r['outside_force_n']:.3g} N of {r['force_n']:.3g} N "
+                                   f"presses nodes more than {OUTSIDE_DISTANCE_M * 1e3:g} mm outside the other "
+                                   f"muscle (node {r['node']}: {r['max_outside_m']:.3e} m)")
+        return out
+
     def on_step(self, res, solver=None) -> None:
         kp = self.kp
         knee = knee_deg(res.time, self.start_deg)
@@ -228,6 +253,7 @@ class KneeOutputs:
         f_muscle = self._forces(res, solver, knee, x)
         g = res.gauss
         overlap = self._overlap(x, res.time)
+        outside = self._outside(x, res.time)
         f_stab = float(res.term_summary.get("stabilisation_force", 0.0))
         self.states.append({
             "step": idx, "load": float(res.time), "knee_flexion_deg": knee, "iterations": int(res.iterations),
@@ -238,10 +264,17 @@ class KneeOutputs:
             # smoothed-master contact: how far master frames taken at this state would move the
             # contact of the held ones (m; the penetration above is measured with the held ones)
             "max_frame_shift_m": float(res.term_summary.get("max_frame_shift", 0.0)),
+            # with smoothing_radius_max_m: the largest per-vertex smoothing radius of the held
+            # frames (m), i.e. how far the master facets have stretched
+            **({"max_smoothing_radius_m": float(res.term_summary["max_smoothing_radius"])}
+               if "max_smoothing_radius" in res.term_summary else {}),
             # the independent check (femuscle.contact.overlap): how deep each pair's slave nodes
             # sit inside the closed surface of the body they press on (m)
             "overlap_m": {k: v[0] for k, v in overlap.items()},
             "max_overlap_m": max((v[0] for v in overlap.values()), default=0.0),
+            # muscle pairs: the contact force on pressed slaves more than 1 mm outside the other
+            # muscle (N), of the pair's whole force (N), and the farthest pressed slave (m)
+            "contact_outside": outside,
             # viscous stabilisation (femuscle.solve.stabilisation): the damping force left in this
             # state (N), as a share of the muscles' insertion forces, and the work done so far (J)
             "stabilisation_force_n": f_stab,
@@ -354,11 +387,18 @@ class KneeOutputs:
             "volume": self._volume_summary(st),
             "max_penetration_m": max(s["max_penetration_m"] for s in st),
             "max_frame_shift_m": max(s.get("max_frame_shift_m", 0.0) for s in st),
+            "max_smoothing_radius_m": max((s["max_smoothing_radius_m"] for s in st if "max_smoothing_radius_m" in s),
+                                          default=None),
             # independent of the contact's gap functions (femuscle.contact.overlap); states
             # written before the check existed count as 0
             "max_overlap_m": max(s.get("max_overlap_m", 0.0) for s in st),
             "overlap_m": {k: max(s.get("overlap_m", {}).get(k, 0.0) for s in st)
                           for k in sorted({k for s in st for k in s.get("overlap_m", {})})},
+            # per muscle pair, over the kept states (states written before the twenty-ninth
+            # session have none): the largest force on pressed slaves > 1 mm outside the other
+            # muscle (N), that state's knee angle and share of the pair's force, and the farthest
+            # pressed slave (m)
+            "contact_outside": self._outside_summary(st),
             # the volume multipliers' settings and what they reached over the kept states (None
             # without volume_tolerance; README "Volume multipliers")
             "volume_control": None if kp.case.volume_tolerance is None else {
