@@ -102,6 +102,28 @@ def test_no_node_inside_the_body_it_presses_on(run):
     assert s["max_overlap_m"] <= 5e-4, s["overlap_m"]
 
 
+def test_contact_outside_is_reported_for_the_muscle_pair(run):
+    """The outside check (femuscle.contact.overlap.contact_outside) runs on every kept state of the
+    muscle pair: per state the force on pressed nodes more than 1 mm outside the other muscle is
+    part of the pair's force, and summary.json holds the largest over the states. Not bounded: the
+    coarse case's smoothed VI presses RF nodes beside its edge (docs/knee_notebook.md "Per-vertex
+    smoothing radii, contact outside the other muscle (twenty-ninth session)")."""
+    from femuscle.case import load_case
+
+    _, out = run
+    s = json.loads((out / "summary.json").read_text())
+    states = json.loads((out / "knee_state.json").read_text())["states"]
+    case = load_case(out / "case.toml")
+    muscle_pairs = {f"{c.slave}/{c.master}" for c in case.contact if c.kind != "rigid"}
+    assert muscle_pairs and set(s["contact_outside"]) == muscle_pairs
+    for label in muscle_pairs:
+        per = [st["contact_outside"][label] for st in states]
+        assert all(0.0 <= r["outside_force_n"] <= r["force_n"] + 1e-12 and r["max_outside_m"] >= 0.0 for r in per)
+        assert s["contact_outside"][label]["outside_force_n_max"] == max(r["outside_force_n"] for r in per)
+        assert s["contact_outside"][label]["max_outside_m"] == max(r["max_outside_m"] for r in per)
+        assert max(r["force_n"] for r in per) > 0.0  # the muscles do touch
+
+
 def _gauss_J_from_vtu(path: Path):
     """Gauss-point J (2 x 2 x 2 points) of every hex recomputed from a step VTU's deformed points
     and its displacement field alone (det dx/dxi over det dX/dxi), and the cell data "region"."""
