@@ -17,8 +17,14 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = {"knee.md": ROOT / "docs" / "knee.md", "knee_notebook.md": ROOT / "docs" / "knee_notebook.md"}
-CITE = re.compile(r'docs/(knee|knee_notebook)\.md[ ,(]*"([^"\n]+)"?')
-INNER = re.compile(r'\b(section|notebook) "([^"\n]+)"')
+# a cited name may be broken over lines (in code: continued comments, whose "#" / "#:" markers
+# are dropped by _unwrap); until the twenty-ninth session such citations were not checked
+CITE = re.compile(r'docs/(knee|knee_notebook)\.md[ ,(]*"([^"]{1,200})"')
+INNER = re.compile(r'\b(section|notebook) "([^"]{1,200})"')
+
+
+def _unwrap(s: str) -> str:
+    return re.sub(r"\n\s*(#:?\s*)?", " ", s)
 
 
 def _norm(s: str) -> str:
@@ -32,7 +38,7 @@ def _headings(path: Path) -> list[str]:
 
 
 def _matches(citation: str, headings: list[str]) -> bool:
-    parts = [_norm(p) for p in citation.split("...")]
+    parts = [_norm(p) for p in re.split(r"\.\.\.|…", _unwrap(citation))]
     for h in headings:
         if not h.startswith(parts[0]):
             continue
@@ -61,6 +67,10 @@ def test_matching_rules():
     assert _matches("Speed: no heap allocation per element ... (nineteenth session)", hs)
     assert not _matches("and the Newton budget", hs)  # a heading's start, not any part of it
     assert not _matches("Speed: no heap ... (twentieth session)", hs)
+    # broken over lines (prose, or a continued comment in code), and the one-character ellipsis
+    assert _matches("The snap at\n90-95 deg", hs)
+    assert _matches("Speed: no heap allocation\n    # per element … (nineteenth session)", hs)
+    assert not _matches("The snap at\n    # 95-100 deg", hs)
 
 
 def test_both_documents_exist_with_headings():
