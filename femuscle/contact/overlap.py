@@ -73,6 +73,21 @@ def winding_numbers(points: np.ndarray, vertices: np.ndarray, triangles: np.ndar
     return out
 
 
+def _inside_closed(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray, who: str):
+    """The closed surface as an outward trimesh and which points (P, 3) lie inside it (winding
+    number > 1/2). The winding is taken from the signed volume, so either orientation works; the
+    surface must be closed (every edge shared by two triangles), else ContactError naming ``who``."""
+    surf = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(triangles, dtype=np.int64),
+                           process=False)
+    if not surf.is_watertight:
+        raise ContactError(f"{who}: the surface is not closed (an edge does not have exactly two triangles)")
+    if surf.volume < 0.0:
+        surf = trimesh.Trimesh(surf.vertices, surf.faces[:, ::-1], process=False)
+    inside = winding_numbers(points, np.ascontiguousarray(surf.vertices, dtype=np.float64),
+                             np.ascontiguousarray(surf.faces, dtype=np.int64)) > 0.5
+    return surf, inside
+
+
 def depth_inside(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """How deep (m, >= 0; 0 outside) each point (P, 3) lies inside the closed surface (vertices,
     triangles). The surface's winding is taken from its signed volume, so either orientation
@@ -80,14 +95,7 @@ def depth_inside(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if pts.shape[0] == 0:
         return np.zeros(0)
-    surf = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(triangles, dtype=np.int64),
-                           process=False)
-    if not surf.is_watertight:
-        raise ContactError("depth_inside: the surface is not closed (an edge does not have exactly two triangles)")
-    if surf.volume < 0.0:
-        surf = trimesh.Trimesh(surf.vertices, surf.faces[:, ::-1], process=False)
-    inside = winding_numbers(pts, np.ascontiguousarray(surf.vertices, dtype=np.float64),
-                             np.ascontiguousarray(surf.faces, dtype=np.int64)) > 0.5
+    surf, inside = _inside_closed(pts, vertices, triangles, "depth_inside")
     depth = np.zeros(pts.shape[0])
     if inside.any():
         depth[inside] = np.abs(signed_distance(pts[inside], surf))
@@ -100,14 +108,7 @@ def distance_outside(points: np.ndarray, vertices: np.ndarray, triangles: np.nda
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if pts.shape[0] == 0:
         return np.zeros(0)
-    surf = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(triangles, dtype=np.int64),
-                           process=False)
-    if not surf.is_watertight:
-        raise ContactError("distance_outside: the surface is not closed (an edge does not have exactly two triangles)")
-    if surf.volume < 0.0:
-        surf = trimesh.Trimesh(surf.vertices, surf.faces[:, ::-1], process=False)
-    inside = winding_numbers(pts, np.ascontiguousarray(surf.vertices, dtype=np.float64),
-                             np.ascontiguousarray(surf.faces, dtype=np.int64)) > 0.5
+    surf, inside = _inside_closed(pts, vertices, triangles, "distance_outside")
     dist = np.zeros(pts.shape[0])
     if (~inside).any():
         dist[~inside] = np.abs(signed_distance(pts[~inside], surf))

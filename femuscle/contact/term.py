@@ -106,6 +106,12 @@ _NO_WIDTH = np.zeros(0, dtype=np.int64)  # assemble_pairs: every column of pair_
 RADIUS_PER_DIAGONAL = 0.8
 
 
+def _normal_force(ps, g: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """The AL normal force (N) on each slave of pass ``ps`` with gaps g (m): max(lam - eps g, 0),
+    0 where a node has no master point."""
+    return np.where(valid, np.maximum(ps.lam - ps.eps * g, 0.0), 0.0)
+
+
 class _ContactTerm(abc.ABC):
     """Shared ForceTerm machinery: assembly, AL updates, outputs."""
 
@@ -320,7 +326,7 @@ class _ContactTerm(abc.ABC):
         pen = 0.0
         nact = 0
         for ps, (g, valid) in zip(self.passes, self._gaps(x, time)):
-            p = np.where(valid, np.maximum(ps.lam - ps.eps * g, 0.0), 0.0)
+            p = _normal_force(ps, g, valid)
             gv = np.where(valid, g, np.nan)
             gap[ps.slave] = np.fmin(gap[ps.slave], gv)
             pres[ps.slave] += p / ps.area
@@ -335,8 +341,7 @@ class _ContactTerm(abc.ABC):
         positions ``x``, max(lam - eps g, 0) (0 where a node has no master point), with the
         multipliers, penalties and (smoothed master) frames the term holds."""
         x = self._check_x(x)
-        return [(ps.slave, np.where(valid, np.maximum(ps.lam - ps.eps * g, 0.0), 0.0))
-                for ps, (g, valid) in zip(self.passes, self._gaps(x, time))]
+        return [(ps.slave, _normal_force(ps, g, valid)) for ps, (g, valid) in zip(self.passes, self._gaps(x, time))]
 
     def point_data(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """``contact_gap`` (N,) (m; NaN where a node has no master point within the search
