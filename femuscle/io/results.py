@@ -18,6 +18,7 @@ import numpy as np
 
 from femuscle import __version__
 from femuscle.io.atomic import write_atomic, write_json_atomic, write_text_atomic
+from femuscle.io.environment import environment, environment_changes
 from femuscle.io.vtk import write_pvd, write_vtu
 
 SCHEMA_VERSION = 1
@@ -50,6 +51,10 @@ class ResultsWriter:
         self.fibre_rows: list[list[Any]] = []
         self.status = "running"
         self.message = ""
+        #: the software of this process (summary.json "environment"); on a resume with other
+        #: versions, the record of the run's earlier part is kept as "environment_before_resume"
+        self.environment = environment()
+        self.environment_before_resume: dict[str, Any] | None = None
         if resume and (self.out / "summary.json").exists():
             import json
 
@@ -63,7 +68,15 @@ class ResultsWriter:
             if (self.out / "fibres.csv").exists():
                 self.fibre_rows = [[int(r[0]), float(r[1]), r[2], int(r[3]), float(r[4]), float(r[5])]
                                    for r in _csv_rows(self.out / "fibres.csv")]
-            self.step_rows = json.loads((self.out / "summary.json").read_text()).get("steps", [])
+            previous = json.loads((self.out / "summary.json").read_text())
+            self.step_rows = previous.get("steps", [])
+            self.environment_before_resume = previous.get("environment_before_resume")
+            changes = environment_changes(previous.get("environment"), self.environment)
+            if changes:
+                if self.environment_before_resume is None:
+                    self.environment_before_resume = previous["environment"]
+                self.on_log("resumed with other software than the run's earlier part: " + "; ".join(changes)
+                            + " (round-off, and with it the path through an instability, may differ)")
         else:
             with open(self.out / "log.txt", "w", encoding="utf-8"):
                 pass
@@ -186,7 +199,10 @@ class ResultsWriter:
                                      default=None),
             "steps": self.step_rows,
             "saddle_states": sum(1 for r in self.step_rows if r.get("negative_eigenvalues", 0) > 0),
+            "environment": self.environment,
         }
+        if self.environment_before_resume is not None:
+            data["environment_before_resume"] = self.environment_before_resume
         data.update(self.summary_extra)
         write_json_atomic(self.out / "summary.json", data)
 

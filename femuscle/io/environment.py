@@ -1,0 +1,69 @@
+"""The software a run was computed with, recorded in its summary.json.
+
+A run's path through an instability (the knee cases' snap) hangs on round-off, and round-off
+hangs on the numerical libraries and on the processor they dispatch for (MKL picks its code path
+by the CPU): the same case and code took 2202 Newton iterations on the twenty-ninth session's
+machine and 2204 on a fresh installation on the thirtieth's, neither of which was recorded. So
+every summary names the versions and the CPU, and a resumed run says in its log when they differ
+from those its first part ran with.
+"""
+
+from __future__ import annotations
+
+import platform
+import sys
+from importlib import metadata
+from typing import Any, Mapping
+
+#: distributions whose versions can move a run's numbers (solvers, kernels, geometry)
+PACKAGES = ("femuscle", "numpy", "scipy", "numba", "llvmlite", "pypardiso", "mkl", "meshio", "trimesh",
+            "pyvista", "vtk")
+
+
+def _cpu() -> str:
+    """The processor's model name (Linux: /proc/cpuinfo), else what :mod:`platform` says."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def environment() -> dict[str, Any]:
+    """Python version, platform, CPU and the installed version of each of :data:`PACKAGES`
+    (None where a package is not installed)."""
+    versions: dict[str, str | None] = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {
+        "python": platform.python_version(),
+        "implementation": sys.implementation.name,
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "cpu": _cpu(),
+        "packages": versions,
+    }
+
+
+def environment_changes(before: Mapping[str, Any] | None, after: Mapping[str, Any]) -> list[str]:
+    """What differs between two :func:`environment` records, one "name old -> new" string per
+    difference (Python, machine, CPU, then packages in :data:`PACKAGES` order); [] when ``before`` is
+    None (a summary written before the record existed) or equal."""
+    if not before:
+        return []
+    out = []
+    for key in ("python", "machine", "cpu"):
+        if before.get(key) != after.get(key):
+            out.append(f"{key} {before.get(key)} -> {after.get(key)}")
+    old = before.get("packages", {}) or {}
+    new = after.get("packages", {}) or {}
+    for name in sorted(set(old) | set(new), key=lambda n: (PACKAGES.index(n) if n in PACKAGES else len(PACKAGES), n)):
+        if old.get(name) != new.get(name):
+            out.append(f"{name} {old.get(name)} -> {new.get(name)}")
+    return out

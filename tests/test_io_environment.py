@@ -1,0 +1,89 @@
+"""The software record of a run: summary.json "environment", and the log line of a resume with
+other versions."""
+
+from __future__ import annotations
+
+import json
+from importlib import metadata
+
+import numpy as np
+import pytest
+
+import femuscle.io.results as results_mod
+from femuscle.io.environment import PACKAGES, environment, environment_changes
+from femuscle.io.results import ResultsWriter
+from femuscle.materials import BlemkerMuscle
+from femuscle.mesh.box import box_mesh
+from femuscle.model import Model
+from femuscle.solve.newton import SolverSettings, solve
+from femuscle.solve.problem import Dirichlet, Problem, Step
+
+
+def test_environment_names_the_installed_versions():
+    env = environment()
+    assert env["packages"]["numpy"] == np.__version__
+    assert env["packages"]["femuscle"] == metadata.version("femuscle")
+    assert set(env["packages"]) == set(PACKAGES)
+    assert env["python"].count(".") == 2 and env["cpu"]
+
+
+def test_environment_changes_lists_each_difference_in_order():
+    a = {"python": "3.11.7", "machine": "x86_64", "cpu": "A",
+         "packages": {"numpy": "2.4.6", "numba": "0.68.0", "mkl": "2026.1.0", "vtk": "9.7.2"}}
+    b = {"python": "3.11.7", "machine": "x86_64", "cpu": "B",
+         "packages": {"numpy": "2.4.6", "numba": "0.68.1", "mkl": None, "vtk": "9.7.2"}}
+    assert environment_changes(a, b) == ["cpu A -> B", "numba 0.68.0 -> 0.68.1", "mkl 2026.1.0 -> None"]
+    assert environment_changes(a, a) == []
+    # a summary from before the record existed
+    assert environment_changes(None, b) == []
+
+
+def _block_problem():
+    L = 0.02
+    mesh = box_mesh(1, 1, 2, (0.01, 0.01, L))
+    model = Model(mesh, {"m": BlemkerMuscle()}, fibres=(0, 0, 1.0))
+    return Problem(model, dirichlet=[Dirichlet("xmin", "x", 0.0), Dirichlet("ymin", "y", 0.0),
+                                     Dirichlet("zmin", "z", 0.0), Dirichlet("zmax", "z", lambda t: 0.05 * L * t)])
+
+
+def test_summary_records_the_environment_and_a_resume_with_other_versions_says_so(tmp_path, monkeypatch):
+    pb = _block_problem()
+    w = ResultsWriter(tmp_path, pb.model)
+    solve(pb, [Step(1.0, dt=0.5)], SolverSettings(progress=False), callbacks=[w])
+    first = json.loads((tmp_path / "summary.json").read_text())
+    assert first["environment"] == environment()
+    assert "environment_before_resume" not in first
+
+    # the same software: nothing logged, nothing kept
+    ResultsWriter(tmp_path, pb.model, resume=True)._write_summary()
+    assert "resumed with other software" not in (tmp_path / "log.txt").read_text()
+    assert "environment_before_resume" not in json.loads((tmp_path / "summary.json").read_text())
+
+    # resumed with another numba: the log says which, the summary keeps the earlier record
+    other = environment()
+    other["packages"]["numba"] = "0.0.1"
+    monkeypatch.setattr(results_mod, "environment", lambda: other)
+    w2 = ResultsWriter(tmp_path, pb.model, resume=True)
+    w2._write_summary()
+    log = (tmp_path / "log.txt").read_text()
+    assert f"numba {first['environment']['packages']['numba']} -> 0.0.1" in log
+    summ = json.loads((tmp_path / "summary.json").read_text())
+    assert summ["environment"]["packages"]["numba"] == "0.0.1"
+    assert summ["environment_before_resume"] == first["environment"]
+
+    # a second resume keeps the first part's record, not the second's
+    third = environment()
+    third["packages"]["numba"] = "0.0.2"
+    monkeypatch.setattr(results_mod, "environment", lambda: third)
+    ResultsWriter(tmp_path, pb.model, resume=True)._write_summary()
+    summ = json.loads((tmp_path / "summary.json").read_text())
+    assert summ["environment_before_resume"] == first["environment"]
+    assert "numba 0.0.1 -> 0.0.2" in (tmp_path / "log.txt").read_text()
+
+
+@pytest.mark.parametrize("key", ["python", "machine", "cpu"])
+def test_environment_changes_notices_the_interpreter_and_the_processor(key):
+    a = environment()
+    b = json.loads(json.dumps(a))
+    b[key] = "other"
+    assert environment_changes(a, b) == [f"{key} {a[key]} -> other"]
