@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import femuscle.io.results as results_mod
-from femuscle.io.environment import PACKAGES, environment, environment_changes
+from femuscle.io.environment import PACKAGES, describe, environment, environment_changes
 from femuscle.io.results import ResultsWriter
 from femuscle.materials import BlemkerMuscle
 from femuscle.mesh.box import box_mesh
@@ -53,10 +53,15 @@ def test_summary_records_the_environment_and_a_resume_with_other_versions_says_s
     first = json.loads((tmp_path / "summary.json").read_text())
     assert first["environment"] == environment()
     assert "environment_before_resume" not in first
+    # the log starts with what the run is computed with
+    head = (tmp_path / "log.txt").read_text().splitlines()[0]
+    assert head.startswith("started ") and describe(environment()) in head
+    assert f"numpy {np.__version__}" in head and f"femuscle {metadata.version('femuscle')}" in head
 
-    # the same software: nothing logged, nothing kept
+    # the same software: nothing logged but the resume, nothing kept
     ResultsWriter(tmp_path, pb.model, resume=True)._write_summary()
     assert "resumed with other software" not in (tmp_path / "log.txt").read_text()
+    assert (tmp_path / "log.txt").read_text().splitlines()[-1].startswith("resumed ")
     assert "environment_before_resume" not in json.loads((tmp_path / "summary.json").read_text())
 
     # resumed with another numba: the log says which, the summary keeps the earlier record

@@ -67,3 +67,12 @@ def environment_changes(before: Mapping[str, Any] | None, after: Mapping[str, An
         if old.get(name) != new.get(name):
             out.append(f"{name} {old.get(name)} -> {new.get(name)}")
     return out
+
+
+def describe(env: Mapping[str, Any]) -> str:
+    """One line for a log: femuscle's version, Python, the CPU and the installed numerical
+    packages of an :func:`environment` record."""
+    pk = env.get("packages", {}) or {}
+    libs = ", ".join(f"{n} {pk[n]}" for n in PACKAGES if n != "femuscle" and pk.get(n))
+    return (f"femuscle {pk.get('femuscle')}; Python {env.get('python')} on {env.get('cpu')} "
+            f"({env.get('machine')}); {libs}")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import time
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -18,7 +19,7 @@ import numpy as np
 
 from femuscle import __version__
 from femuscle.io.atomic import write_atomic, write_json_atomic, write_text_atomic
-from femuscle.io.environment import environment, environment_changes
+from femuscle.io.environment import describe, environment, environment_changes
 from femuscle.io.vtk import write_pvd, write_vtu
 
 SCHEMA_VERSION = 1
@@ -55,6 +56,7 @@ class ResultsWriter:
         #: versions, the record of the run's earlier part is kept as "environment_before_resume"
         self.environment = environment()
         self.environment_before_resume: dict[str, Any] | None = None
+        changes: list[str] = []
         if resume and (self.out / "summary.json").exists():
             import json
 
@@ -72,14 +74,17 @@ class ResultsWriter:
             self.step_rows = previous.get("steps", [])
             self.environment_before_resume = previous.get("environment_before_resume")
             changes = environment_changes(previous.get("environment"), self.environment)
-            if changes:
-                if self.environment_before_resume is None:
-                    self.environment_before_resume = previous["environment"]
-                self.on_log("resumed with other software than the run's earlier part: " + "; ".join(changes)
-                            + " (round-off, and with it the path through an instability, may differ)")
+            if changes and self.environment_before_resume is None:
+                self.environment_before_resume = previous["environment"]
         else:
             with open(self.out / "log.txt", "w", encoding="utf-8"):
                 pass
+        # what the run is computed with, first in the log of each part of a run
+        self.on_log(f"{'resumed' if resume else 'started'} {time.strftime('%Y-%m-%d %H:%M:%S %Z')}: "
+                    f"{describe(self.environment)}")
+        if changes:
+            self.on_log("resumed with other software than the run's earlier part: " + "; ".join(changes)
+                        + " (round-off, and with it the path through an instability, may differ)")
         fib = model.fibres.mean(axis=1)
         self._fibre_ref = fib / np.linalg.norm(fib, axis=1, keepdims=True)
 
