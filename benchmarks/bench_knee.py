@@ -126,11 +126,9 @@ def main() -> None:
             continue
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
     # the iteration counts hang on round-off, i.e. on these (femuscle.io.environment)
-    from femuscle.io.environment import environment
+    from femuscle.io.environment import describe, environment
 
-    env = environment()
-    print(f"CPU {env['cpu']} ({env['machine']}), Python {env['python']}; "
-          + ", ".join(f"{k} {v}" for k, v in env["packages"].items() if k in ("numpy", "scipy", "numba", "mkl")))
+    print(describe(environment()))
     print("| case | hex | status | knee reached (deg) | activation | wall (s) | compile (s) | steps | Newton its "
           "(all) | factorisations (analyses) | ms/it assembly | contact | linear | other | peak MB |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
