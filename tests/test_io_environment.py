@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import femuscle.io.results as results_mod
-from femuscle.io.environment import PACKAGES, describe, environment, environment_changes
+from femuscle.io.environment import PACKAGES, VARIABLES, describe, environment, environment_changes
 from femuscle.io.results import ResultsWriter
 from femuscle.materials import BlemkerMuscle
 from femuscle.mesh.box import box_mesh
@@ -84,6 +84,19 @@ def test_summary_records_the_environment_and_a_resume_with_other_versions_says_s
     summ = json.loads((tmp_path / "summary.json").read_text())
     assert summ["environment_before_resume"] == first["environment"]
     assert "numba 0.0.1 -> 0.0.2" in (tmp_path / "log.txt").read_text()
+
+
+def test_the_code_path_variables_are_recorded_when_set(monkeypatch):
+    for k in VARIABLES:
+        monkeypatch.delenv(k, raising=False)
+    unset = environment()
+    assert unset["variables"] == {}
+    monkeypatch.setenv("MKL_CBWR", "AVX2")
+    set_ = environment()
+    assert set_["variables"] == {"MKL_CBWR": "AVX2"}
+    assert "; MKL_CBWR=AVX2" in describe(set_) and "MKL_CBWR" not in describe(unset)
+    assert environment_changes(unset, set_) == ["$MKL_CBWR (unset) -> AVX2"]
+    assert environment_changes(set_, unset) == ["$MKL_CBWR AVX2 -> (unset)"]
 
 
 @pytest.mark.parametrize("key", ["python", "machine", "cpu"])

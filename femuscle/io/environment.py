@@ -10,6 +10,7 @@ from those its first part ran with.
 
 from __future__ import annotations
 
+import os
 import platform
 import sys
 from importlib import metadata
@@ -18,6 +19,11 @@ from typing import Any, Mapping
 #: distributions whose versions can move a run's numbers (solvers, kernels, geometry)
 PACKAGES = ("femuscle", "numpy", "scipy", "numba", "llvmlite", "pypardiso", "mkl", "meshio", "trimesh",
             "pyvista", "vtk")
+
+#: environment variables that choose the code path of the numerical libraries (MKL's instruction
+#: set branch, OpenBLAS's kernel, the CPU numba compiles for); recorded when set
+VARIABLES = ("MKL_CBWR", "MKL_ENABLE_INSTRUCTIONS", "OPENBLAS_CORETYPE", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES",
+             "NUMBA_OPT")
 
 
 def _cpu() -> str:
@@ -33,8 +39,8 @@ def _cpu() -> str:
 
 
 def environment() -> dict[str, Any]:
-    """Python version, platform, CPU and the installed version of each of :data:`PACKAGES`
-    (None where a package is not installed)."""
+    """Python version, platform, CPU, the installed version of each of :data:`PACKAGES` (None
+    where a package is not installed) and the :data:`VARIABLES` that are set."""
     versions: dict[str, str | None] = {}
     for name in PACKAGES:
         try:
@@ -48,13 +54,14 @@ def environment() -> dict[str, Any]:
         "machine": platform.machine(),
         "cpu": _cpu(),
         "packages": versions,
+        "variables": {k: os.environ[k] for k in VARIABLES if k in os.environ},
     }
 
 
 def environment_changes(before: Mapping[str, Any] | None, after: Mapping[str, Any]) -> list[str]:
     """What differs between two :func:`environment` records, one "name old -> new" string per
-    difference (Python, machine, CPU, then packages in :data:`PACKAGES` order); [] when ``before`` is
-    None (a summary written before the record existed) or equal."""
+    difference (Python, machine, CPU, packages in :data:`PACKAGES` order, then the variables);
+    [] when ``before`` is None (a summary written before the record existed) or equal."""
     if not before:
         return []
     out = []
@@ -66,6 +73,11 @@ def environment_changes(before: Mapping[str, Any] | None, after: Mapping[str, An
     for name in sorted(set(old) | set(new), key=lambda n: (PACKAGES.index(n) if n in PACKAGES else len(PACKAGES), n)):
         if old.get(name) != new.get(name):
             out.append(f"{name} {old.get(name)} -> {new.get(name)}")
+    va = before.get("variables", {}) or {}
+    vb = after.get("variables", {}) or {}
+    for name in sorted(set(va) | set(vb)):
+        if va.get(name) != vb.get(name):
+            out.append(f"${name} {va.get(name, '(unset)')} -> {vb.get(name, '(unset)')}")
     return out
 
 
@@ -74,5 +86,6 @@ def describe(env: Mapping[str, Any]) -> str:
     packages of an :func:`environment` record."""
     pk = env.get("packages", {}) or {}
     libs = ", ".join(f"{n} {pk[n]}" for n in PACKAGES if n != "femuscle" and pk.get(n))
+    var = "".join(f"; {k}={v}" for k, v in (env.get("variables", {}) or {}).items())
     return (f"femuscle {pk.get('femuscle')}; Python {env.get('python')} on {env.get('cpu')} "
-            f"({env.get('machine')}); {libs}")
+            f"({env.get('machine')}); {libs}{var}")
