@@ -41,7 +41,9 @@ def _optional_subcommand(sub, name: str, module: str, help_: str) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="femuscle", description="3D finite-element muscle models (Blemker & Delp style).")
-    ap.add_argument("--version", action="store_true", help="print the version and exit")
+    ap.add_argument("--version", action="store_true",
+                    help="print the version, and the Python, CPU and numerical packages a run would be computed with "
+                         "(summary.json 'environment'), and exit")
     sub = ap.add_subparsers(dest="command")
     p = sub.add_parser("run", help="run a case file and write its results folder")
     p.add_argument("case", help="case file (TOML)")
@@ -99,8 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.version:
         from femuscle import __version__
+        from femuscle.io.environment import describe, environment
 
         print(f"femuscle {__version__}")
+        # what a bug report needs: a run's path hangs on these (femuscle.io.environment)
+        print(describe(environment()))
         return 0
     if not getattr(args, "func", None):
         ap.print_help()

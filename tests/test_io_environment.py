@@ -105,3 +105,12 @@ def test_environment_changes_notices_the_interpreter_and_the_processor(key):
     b = json.loads(json.dumps(a))
     b[key] = "other"
     assert environment_changes(a, b) == [f"{key} {a[key]} -> other"]
+
+
+def test_version_prints_the_environment(capsys):
+    from femuscle.cli import main
+
+    assert main(["--version"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"femuscle {metadata.version('femuscle')}"
+    assert out[1] == describe(environment())
