@@ -64,21 +64,20 @@ def environment_changes(before: Mapping[str, Any] | None, after: Mapping[str, An
     [] when ``before`` is None (a summary written before the record existed) or equal."""
     if not before:
         return []
-    out = []
-    for key in ("python", "machine", "cpu"):
-        if before.get(key) != after.get(key):
-            out.append(f"{key} {before.get(key)} -> {after.get(key)}")
-    old = before.get("packages", {}) or {}
-    new = after.get("packages", {}) or {}
-    for name in sorted(set(old) | set(new), key=lambda n: (PACKAGES.index(n) if n in PACKAGES else len(PACKAGES), n)):
-        if old.get(name) != new.get(name):
-            out.append(f"{name} {old.get(name)} -> {new.get(name)}")
-    va = before.get("variables", {}) or {}
-    vb = after.get("variables", {}) or {}
-    for name in sorted(set(va) | set(vb)):
-        if va.get(name) != vb.get(name):
-            out.append(f"${name} {va.get(name, '(unset)')} -> {vb.get(name, '(unset)')}")
-    return out
+    top = ("python", "machine", "cpu")
+    return (_changes({k: before.get(k) for k in top}, {k: after.get(k) for k in top}, order=top)
+            + _changes(before.get("packages") or {}, after.get("packages") or {}, order=PACKAGES)
+            + _changes(before.get("variables") or {}, after.get("variables") or {}, prefix="$", unset="(unset)"))
+
+
+def _changes(old: Mapping[str, Any], new: Mapping[str, Any], order: tuple[str, ...] = (), prefix: str = "",
+             unset: Any = None) -> list[str]:
+    """"<prefix>name old -> new" for every key whose value differs (``unset`` for a missing one),
+    the keys of ``order`` first, in that order, then the others sorted."""
+    keys = set(old) | set(new)
+    names = [k for k in order if k in keys] + sorted(keys - set(order))
+    return [f"{prefix}{k} {old.get(k, unset)} -> {new.get(k, unset)}" for k in names
+            if old.get(k, unset) != new.get(k, unset)]
 
 
 def describe(env: Mapping[str, Any]) -> str:
