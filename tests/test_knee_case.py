@@ -19,7 +19,8 @@ CASES = ROOT / "cases"
 RF = CASES / "rectus_femoris_coarse.toml"
 SHIPPED = ["rectus_femoris", "vastus_intermedius", "rf_vi_knee", "rf_vi_knee_seed"]
 #: the muscle matrix G1 = G2 (Pa) of each shipped case: the seed's 500 Pa (seed 002 eq. 2) except
-#: the VI of the main cases, changed to 5 kPa to make them converge (named in the files and README)
+#: the VI of the main cases, changed to 5 kPa (the VI alone does not converge with 500 Pa; named in
+#: the files and README); the *_seed twins keep 500 Pa
 MATRIX_G = {"rectus_femoris": 500.0, "vastus_intermedius": 5000.0}
 
 
