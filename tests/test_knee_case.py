@@ -17,21 +17,26 @@ from femuscle.errors import CaseError
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "cases"
 RF = CASES / "rectus_femoris_coarse.toml"
-SHIPPED = ["rectus_femoris", "vastus_intermedius", "rf_vi_knee", "rf_vi_knee_seed"]
-#: the muscle matrix G1 = G2 (Pa) of each shipped case: the seed's 500 Pa (seed 002 eq. 2) except
-#: the VI of the main cases, changed to 5 kPa (the VI alone does not converge with 500 Pa; named in
-#: the files and README); the *_seed twins keep 500 Pa
-MATRIX_G = {"rectus_femoris": 500.0, "vastus_intermedius": 5000.0}
+SHIPPED = ["rectus_femoris", "vastus_intermedius", "rf_vi_knee", "rf_vi_knee_vi5kpa"]
 
 
-@pytest.mark.parametrize("name", SHIPPED + [n + "_coarse" for n in SHIPPED] + ["rf_vi_knee_fine", "rf_vi_knee_seed_fine"])
+def matrix_g(case_name: str, muscle: str) -> float:
+    """The muscle matrix G1 = G2 (Pa) of a shipped case: the seed's 500 Pa (seed 002 eq. 2) except
+    the VI of the single-VI files, changed to 5 kPa because the VI alone does not converge with
+    500 Pa, and of the *_vi5kpa rf_vi files (the main job until the thirty-first session); both named
+    in the files and the README."""
+    changed = case_name.startswith("vastus_intermedius") or "_vi5kpa" in case_name
+    return 5000.0 if muscle == "vastus_intermedius" and changed else 500.0
+
+
+@pytest.mark.parametrize("name", SHIPPED + [n + "_coarse" for n in SHIPPED] + ["rf_vi_knee_fine", "rf_vi_knee_vi5kpa_fine"])
 def test_shipped_cases_load(name):
     case = load_case(CASES / f"{name}.toml")
     assert isinstance(case, KneeCase)
     assert case.knee.end_deg == 100.0 and case.activation == 0.2
     text = (CASES / f"{name}.toml").read_text()
     for m in case.muscles:
-        g = 500.0 if "_seed" in name else MATRIX_G[m.name]
+        g = matrix_g(name, m.name)
         assert m.materials["muscle"].params["G1"] == g == m.materials["muscle"].params["G2"]
         if g != 500.0:  # a changed seed parameter is named in the file
             assert "NOT the seed's 500 Pa" in text
@@ -52,7 +57,7 @@ def test_every_case_file_loads(path):
     assert isinstance(load_case(path), KneeCase)
 
 
-@pytest.mark.parametrize("name, at_least", [("rf_vi_knee", 4000), ("rf_vi_knee_seed", 4000), ("rf_vi_knee_fine", 7000)])
+@pytest.mark.parametrize("name, at_least", [("rf_vi_knee", 4000), ("rf_vi_knee_vi5kpa", 4000), ("rf_vi_knee_fine", 7000)])
 def test_default_rf_vi_meshes_have_the_issues_size(name, at_least):
     """The issue's default rf_vi has >= 4000 hex in total (its benchmark targets are for that
     size); the fine variants keep the 7360-hex mesh of the sessions before the seventeenth."""

@@ -1,5 +1,5 @@
 """Regression: the coarse rf_vi case end to end through the CLI (and, marked slow, the main job
-``cases/rf_vi_knee.toml``, 4125 hex: ~23 min with two threads; ``python -m pytest -m slow
+``cases/rf_vi_knee.toml``, 4125 hex: ~6 min with two threads; ``python -m pytest -m slow
 tests/test_knee_regression.py``).
 
 The run must reach 100 deg (exit code 0) and satisfy the issue's invariants in every state it

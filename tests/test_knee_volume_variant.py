@@ -7,8 +7,8 @@ the blend"). Marked slow (the coarse ones about 2 min each with two threads, the
 about 50 min; ``python -m pytest -m slow tests/test_knee_volume_variant.py``).
 
 Each must reach 100 deg with the element dilatation theta within 1 % of 1 in every element of
-every kept state (the Q1P0 element's volume variable; the shipped rf_vi_knee_coarse.toml reaches
-theta 2.65 in the tendons), recomputed here from every state's VTU displacements,
+every kept state (the Q1P0 element's volume variable; rf_vi_knee_vi5kpa_coarse.toml, which these files
+vary, reaches theta 2.65 in the tendons), recomputed here from every state's VTU displacements,
 with the contact and moment-arm invariants of tests/test_knee_regression.py. The Gauss-point J is
 not bounded by it (docs/knee_notebook.md "Volume"), and the fibre excursions are not the seed's (RF ~83 %
 of the MTU excursion, nearly uniform), so neither is asserted here.

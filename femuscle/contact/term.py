@@ -277,7 +277,7 @@ class _ContactTerm(abc.ABC):
         penetration has not fallen since this term's last update, and in a step where another
         term keeps updating (a smoothed muscle-muscle pair refreshing its frames) those rises can
         be the other term's doing; once it has settled, this term's own updates may converge
-        (the seed twin's RF-femur pair at 95 deg stalled at 0.73 mm in the RF-VI snap). The
+        (the seed-parameter rf_vi's RF-femur pair at 95 deg stalled at 0.73 mm in the RF-VI snap). The
         step summary counts the rounds (``al_rounds``)."""
         if not self._al_stalled or self._n_rounds >= self.al_rounds:
             return False
