@@ -108,6 +108,10 @@ def run_one(case_path: str, assignments: list[str]) -> dict:
 
 
 def main() -> None:
+    # the kernels of the command line (femuscle.blas_kernel), before numpy loads; the workers inherit them
+    from femuscle.blas_kernel import pin_openblas_kernel
+
+    pin_openblas_kernel()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", default=[str(p) for p in DEFAULT])
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",

@@ -89,7 +89,10 @@ def cmd_run(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    # threads must be fixed before numba or MKL is imported
+    # the BLAS kernels and the threads must be fixed before numpy, numba or MKL is imported
+    from femuscle.blas_kernel import pin_openblas_kernel
+
+    pin_openblas_kernel()
     if "--threads" in argv:
         i = argv.index("--threads")
         try:

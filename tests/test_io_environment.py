@@ -27,6 +27,25 @@ def test_environment_names_the_installed_versions():
     assert env["python"].count(".") == 2 and env["cpu"]
 
 
+def test_environment_names_the_loaded_blas_kernels():
+    from threadpoolctl import threadpool_info
+
+    blas = environment()["blas"]
+    assert blas == sorted(blas)
+    for lib in threadpool_info():
+        if lib.get("internal_api") == "openblas":
+            # OpenBLAS says which kernel set it picked (or OPENBLAS_CORETYPE chose)
+            assert f"openblas {lib['version']} ({lib['architecture']})" in blas
+
+
+def test_environment_changes_name_another_blas_kernel_but_not_a_missing_record():
+    a = {"cpu": "A", "blas": ["openblas 0.3.31 (Haswell)"]}
+    b = {"cpu": "A", "blas": ["openblas 0.3.31 (SkylakeX)"]}
+    assert environment_changes(a, b) == ["blas openblas 0.3.31 (Haswell) -> openblas 0.3.31 (SkylakeX)"]
+    # a summary written before the BLAS record existed
+    assert environment_changes({"cpu": "A"}, b) == []
+
+
 def test_environment_changes_lists_each_difference_in_order():
     a = {"python": "3.11.7", "machine": "x86_64", "cpu": "A",
          "packages": {"numpy": "2.4.6", "numba": "0.68.0", "mkl": "2026.1.0", "vtk": "9.7.2"}}

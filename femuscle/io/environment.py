@@ -38,9 +38,28 @@ def _cpu() -> str:
     return platform.processor() or "unknown"
 
 
+def _blas() -> list[str]:
+    """numpy's and scipy's OpenBLAS, "openblas <version> (<kernel set>)" each, as threadpoolctl
+    reports them: the kernels OpenBLAS picked for the processor, or those ``OPENBLAS_CORETYPE``
+    chose. [] where threadpoolctl is missing or the BLAS is another (MKL's version is in
+    ``packages``; its code path is chosen by ``MKL_CBWR``)."""
+    try:
+        import numpy  # noqa: F401  (both libraries loaded, so the record does not hang on
+        import scipy.linalg  # noqa: F401  what the process happened to import before)
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return []
+    out = set()
+    for lib in threadpool_info():
+        if lib.get("internal_api") == "openblas":
+            out.add(f"openblas {lib.get('version')} ({lib.get('architecture')})")
+    return sorted(out)
+
+
 def environment() -> dict[str, Any]:
     """Python version, platform, CPU, the installed version of each of :data:`PACKAGES` (None
-    where a package is not installed) and the :data:`VARIABLES` that are set."""
+    where a package is not installed), the loaded BLAS libraries with their kernel set (``blas``)
+    and the :data:`VARIABLES` that are set."""
     versions: dict[str, str | None] = {}
     for name in PACKAGES:
         try:
@@ -54,6 +73,7 @@ def environment() -> dict[str, Any]:
         "machine": platform.machine(),
         "cpu": _cpu(),
         "packages": versions,
+        "blas": _blas(),
         "variables": {k: os.environ[k] for k in VARIABLES if k in os.environ},
     }
 
@@ -65,7 +85,10 @@ def environment_changes(before: Mapping[str, Any] | None, after: Mapping[str, An
     if not before:
         return []
     top = ("python", "machine", "cpu")
+    # "blas" is compared only where both records have it (older summaries lack it)
+    blas = ("; ".join(before["blas"]), "; ".join(after["blas"])) if "blas" in before and "blas" in after else ("", "")
     return (_changes({k: before.get(k) for k in top}, {k: after.get(k) for k in top}, order=top)
+            + _changes({"blas": blas[0]}, {"blas": blas[1]})
             + _changes(before.get("packages") or {}, after.get("packages") or {}, order=PACKAGES)
             + _changes(before.get("variables") or {}, after.get("variables") or {}, prefix="$", unset="(unset)"))
 
@@ -86,5 +109,6 @@ def describe(env: Mapping[str, Any]) -> str:
     pk = env.get("packages", {}) or {}
     libs = ", ".join(f"{n} {pk[n]}" for n in PACKAGES if n != "femuscle" and pk.get(n))
     var = "".join(f"; {k}={v}" for k, v in (env.get("variables", {}) or {}).items())
+    blas = "".join(f"; BLAS {b}" for b in env.get("blas", []) or [])
     return (f"femuscle {pk.get('femuscle')}; Python {env.get('python')} on {env.get('cpu')} "
-            f"({env.get('machine')}); {libs}{var}")
+            f"({env.get('machine')}); {libs}{blas}{var}")
