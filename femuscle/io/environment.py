@@ -80,13 +80,15 @@ def environment() -> dict[str, Any]:
 
 def environment_changes(before: Mapping[str, Any] | None, after: Mapping[str, Any]) -> list[str]:
     """What differs between two :func:`environment` records, one "name old -> new" string per
-    difference (Python, machine, CPU, packages in :data:`PACKAGES` order, then the variables);
+    difference (Python, machine, CPU, the OpenBLAS kernels, packages in :data:`PACKAGES` order, then
+    the variables);
     [] when ``before`` is None (a summary written before the record existed) or equal."""
     if not before:
         return []
     top = ("python", "machine", "cpu")
     # "blas" is compared only where both records have it (older summaries lack it)
-    blas = ("; ".join(before["blas"]), "; ".join(after["blas"])) if "blas" in before and "blas" in after else ("", "")
+    both = "blas" in before and "blas" in after
+    blas = ("; ".join(before["blas"]), "; ".join(after["blas"])) if both else ("", "")
     return (_changes({k: before.get(k) for k in top}, {k: after.get(k) for k in top}, order=top)
             + _changes({"blas": blas[0]}, {"blas": blas[1]})
             + _changes(before.get("packages") or {}, after.get("packages") or {}, order=PACKAGES)
