@@ -4,7 +4,9 @@ A run's path through an instability (the knee cases' snap) hangs on round-off, a
 hangs on the numerical libraries and on the processor they dispatch for (MKL picks its code path
 by the CPU): the same case and code took 2202 Newton iterations on the twenty-ninth session's
 machine and 2204 on a fresh installation on the thirtieth's, neither of which was recorded. So
-every summary names the versions and the CPU, and a resumed run says in its log when they differ
+every summary names the versions, the CPU and the OpenBLAS kernels loaded (OpenBLAS picks them by
+the processor unless ``OPENBLAS_CORETYPE`` is set, and they move a run's path too; the command
+line fixes them, :mod:`femuscle.blas_kernel`), and a resumed run says in its log when they differ
 from those its first part ran with.
 """
 
