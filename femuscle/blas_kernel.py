@@ -14,16 +14,23 @@ import sys
 OPENBLAS_KERNEL = "Haswell"
 
 
-def cpu_flags() -> set[str]:
-    """The processor's feature flags (Linux: /proc/cpuinfo; empty elsewhere)."""
+def cpuinfo_field(name: str) -> str | None:
+    """The value of the first /proc/cpuinfo line whose key is ``name`` (case-insensitive, e.g.
+    "model name", "flags"); None where there is no such line or file (not Linux)."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
             for line in fh:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
+                key, sep, value = line.partition(":")
+                if sep and key.strip().lower() == name:
+                    return value.strip()
     except OSError:
         pass
-    return set()
+    return None
+
+
+def cpu_flags() -> set[str]:
+    """The processor's feature flags (Linux: /proc/cpuinfo; empty elsewhere)."""
+    return set((cpuinfo_field("flags") or "").split())
 
 
 def pin_openblas_kernel() -> None:

@@ -33,8 +33,8 @@ def _env(**set_: str) -> dict[str, str]:
 
 
 def _cli(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
-    code = f"import sys; from femuscle.cli import main; sys.exit(main({args!r}))"
-    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT)
+    return subprocess.run([sys.executable, "-m", "femuscle.cli", *args], env=env, capture_output=True, text=True,
+                          cwd=ROOT)
 
 
 @needs_pin

@@ -18,6 +18,8 @@ import sys
 from importlib import metadata
 from typing import Any, Mapping
 
+from femuscle.blas_kernel import cpuinfo_field
+
 #: distributions whose versions can move a run's numbers (solvers, kernels, geometry)
 PACKAGES = ("femuscle", "numpy", "scipy", "numba", "llvmlite", "pypardiso", "mkl", "meshio", "trimesh",
             "pyvista", "vtk")
@@ -30,14 +32,7 @@ VARIABLES = ("MKL_CBWR", "MKL_ENABLE_INSTRUCTIONS", "OPENBLAS_CORETYPE", "NUMBA_
 
 def _cpu() -> str:
     """The processor's model name (Linux: /proc/cpuinfo), else what :mod:`platform` says."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
-            for line in fh:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+    return cpuinfo_field("model name") or platform.processor() or "unknown"
 
 
 def _blas() -> list[str]:
