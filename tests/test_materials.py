@@ -388,6 +388,32 @@ def test_acosh2_against_mpmath_across_the_series_switch():
             assert got[k] == pytest.approx(float(ref[k]), rel=2e-13), (sv, k, got[k], ref[k])
 
 
+@pytest.mark.parametrize("name", ["neo_hookean", "muscle_seed", "tendon_total_stretch"])
+def test_a_pressure_adds_its_initial_stress_tangent_only(name):
+    """iso_stress_pressure (the element kernel folds the Q1P0 element pressure in there) gives
+    iso_stress's W and P bitwise, and its tangent minus iso_stress's equals a central finite
+    difference of the pressure's stress p dJ/dF = p J F^-T (p = 3e4 Pa)."""
+    from femuscle.materials.kernels import iso_stress, iso_stress_pressure
+
+    mat, spread = LAWS[name]
+    p = mat.to_array()
+    pressure = 3.0e4
+    for F, a0, act in _random_cases(mat, 10, seed=7, spread=spread):
+        P0, A0, P1, A1 = np.zeros((3, 3)), np.zeros((9, 9)), np.zeros((3, 3)), np.zeros((9, 9))
+        W0 = iso_stress(mat.kind, F, a0, act, p, P0, A0, True)
+        W1 = iso_stress_pressure(mat.kind, F, a0, act, p, P1, A1, True, pressure)
+        assert W1 == W0 and np.array_equal(P1, P0)
+        fd = np.empty((9, 9))
+        for s_ in range(9):
+            E = np.zeros(9)
+            E[s_] = H
+            E = E.reshape(3, 3)
+            fd[:, s_] = pressure * (np.linalg.det(F + E) * np.linalg.inv(F + E).T
+                                    - np.linalg.det(F - E) * np.linalg.inv(F - E).T).ravel() / (2.0 * H)
+        _assert_close(A1 - A0, fd, pressure, f"{name} pressure tangent at F={F.tolist()}")
+        assert np.max(np.abs(A1 - A1.T)) <= 1e-12 * np.max(np.abs(A1))
+
+
 # ---------------------------------------------------------------- symmetry
 @pytest.mark.parametrize("name", list(LAWS))
 def test_tangent_major_symmetry(name):

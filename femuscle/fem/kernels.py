@@ -8,6 +8,10 @@ Formulations (total Lagrangian):
   Pi_e = int W~ dV + V_e U(v_e/V_e). Its gradient is the pointwise isochoric stress plus the
   element pressure p*g (g_a = int grad N_a dv), and its exact Hessian is the isochoric material
   and geometric tangent, plus p * int J (n_a (x) n_b - n_b (x) n_a) dV, plus U''/V_e g (x) g.
+  The pressure's part is added to the law's 9x9 tangent at each Gauss point (as p d2J/dF dF,
+  :func:`femuscle.materials.kernels.iso_stress_pressure`) before it is contracted with the shape
+  gradients: 81 terms per point instead of a term in each of the 24x24 entries, about a seventh
+  of the tangent evaluation (benchmarks/bench_kernel.py).
 * ``FULL``: the volumetric term evaluated at every Gauss point (locks when K >> G).
 
 Dofs per element: 24, local dof = 3*a + i (node a of the element, component i).
@@ -19,7 +23,7 @@ import numba as nb
 import numpy as np
 
 from femuscle.materials._stack import stack_3x3, stack_8x3, stack_8x3x9, stack_9x9, stack_24, stack_24x24
-from femuscle.materials.kernels import iso_stress, volumetric
+from femuscle.materials.kernels import iso_stress, iso_stress_pressure, volumetric
 
 #: ``beta`` values of the two plain formulations (see element_forces)
 Q1P0 = 0.0
@@ -156,32 +160,43 @@ def element_forces(
                 jmin = J
             if J <= 0.0:
                 continue
-            W = iso_stress(kind, F, fibres[e, q], a_e, p, P, A, want_tangent)
-            w_e += W * wq
-            # spatial gradients n_a = F^-T grad0 N_a
-            for a in range(8):
-                for i in range(3):
-                    s = 0.0
-                    for jj in range(3):
-                        s += dN[e, q, a, jj] * Finv[jj, i]
-                    nsp[a, i] = s
-            # pressure at this point: (1 - beta) element pressure + beta pointwise U'(J)
+            # pressure at this point: (1 - beta) element pressure + beta pointwise U'(J); its
+            # initial-stress tangent p J (F^-T (x) F^-T - ...) is folded into A by the law
             pq = pbar
-            cq = 0.0
+            U_q = 0.0
             dU_q = 0.0
+            d2U_q = 0.0
             if beta > 0.0:
-                U, dU_q, d2U_q = volumetric(kind, J, p)
-                w_e += beta * U * wq
+                U_q, dU_q, d2U_q = volumetric(kind, J, p)
                 dU_q *= beta
                 pq += dU_q
-                cq = beta * d2U_q * J * J * wq
+            W = iso_stress_pressure(kind, F, fibres[e, q], a_e, p, P, A, want_tangent, pq)
+            w_e += W * wq
+            if beta > 0.0:
+                w_e += beta * U_q * wq
+                # spatial gradients n_a = F^-T grad0 N_a, for the pointwise pressure's force
+                for a in range(8):
+                    for i in range(3):
+                        s = 0.0
+                        for jj in range(3):
+                            s += dN[e, q, a, jj] * Finv[jj, i]
+                        nsp[a, i] = s
             for a in range(8):
                 for i in range(3):
                     s = 0.0
                     for jj in range(3):
                         s += P[i, jj] * dN[e, q, a, jj]
-                    f_loc[3 * a + i] += s * wq + dU_q * J * nsp[a, i] * wq
+                    if beta > 0.0:
+                        f_loc[3 * a + i] += s * wq + dU_q * J * nsp[a, i] * wq
+                    else:
+                        f_loc[3 * a + i] += s * wq
             if want_tangent:
+                if beta > 0.0:
+                    # the pointwise term's beta U''(J) J^2 (F^-T (x) F^-T)
+                    cq = beta * d2U_q * J * J
+                    for r in range(9):
+                        for s_ in range(9):
+                            A[r, s_] += cq * Finv[r % 3, r // 3] * Finv[s_ % 3, s_ // 3]
                 for a in range(8):
                     for i in range(3):
                         for kl in range(9):
@@ -189,7 +204,6 @@ def element_forces(
                             for jj in range(3):
                                 s += dN[e, q, a, jj] * A[3 * i + jj, kl]
                             T[a, i, kl] = s
-                pj = pq * J * wq
                 # the element tangent is symmetric (a Hessian): blocks b >= a only, mirrored below
                 for a in range(8):
                     for i in range(3):
@@ -199,10 +213,7 @@ def element_forces(
                                 s = 0.0
                                 for L in range(3):
                                     s += T[a, i, 3 * k + L] * dN[e, q, b, L]
-                                s *= wq
-                                s += pj * (nsp[a, i] * nsp[b, k] - nsp[a, k] * nsp[b, i])
-                                s += cq * nsp[a, i] * nsp[b, k]
-                                k_loc[r, 3 * b + k] += s
+                                k_loc[r, 3 * b + k] += s * wq
         for r in range(24):
             fe[e, r] = f_loc[r]
         if want_tangent:

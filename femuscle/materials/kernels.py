@@ -204,6 +204,21 @@ def iso_stress(kind: int, F: np.ndarray, a0: np.ndarray, act: float, p: np.ndarr
     """:func:`iso_stress_tangent` with A = dP/dF written only when ``tangent`` is true (a
     residual-only evaluation, e.g. a line-search trial, skips the 9x9 tangent: about half the
     element kernel's work); W and P are the same numbers either way."""
+    return iso_stress_pressure(kind, F, a0, act, p, P, A, tangent, 0.0)
+
+
+@njit(cache=True)
+def iso_stress_pressure(kind: int, F: np.ndarray, a0: np.ndarray, act: float, p: np.ndarray,
+                        P: np.ndarray, A: np.ndarray, tangent: bool, pressure: float) -> float:
+    """:func:`iso_stress` whose tangent also holds the initial-stress part of a pressure.
+
+    ``pressure`` (Pa) is the p of a stress term p dJ/dF = p J F^-T that the caller adds to the
+    stress itself; here it adds that term's derivative p d2J/dF dF =
+    p J (F^-T_iJ F^-T_kL - F^-T_iL F^-T_kJ) to A only, and P and W are :func:`iso_stress`'s. The
+    element kernel folds its Q1P0 element pressure in this way: 81 terms per Gauss point instead
+    of a term in every entry of the 24 x 24 element block. A pressure of 0 gives
+    :func:`iso_stress`'s numbers.
+    """
     F00 = F[0, 0]
     F01 = F[0, 1]
     F02 = F[0, 2]
@@ -321,6 +336,7 @@ def iso_stress(kind: int, F: np.ndarray, a0: np.ndarray, act: float, p: np.ndarr
     if not tangent:
         return W
 
+    cJp = cJ + pressure  # the d2J coefficient, with the caller's pressure
     for r in range(9):
         i = r // 3
         jj = r - 3 * i
@@ -355,7 +371,7 @@ def iso_stress(kind: int, F: np.ndarray, a0: np.ndarray, act: float, p: np.ndarr
                 if jj == ll:
                     v += 2.0 * q1
             v += 2.0 * q5 * d2I5
-            v += cJ * J * (G[i, jj] * G[k, ll] - G[i, ll] * G[k, jj])
+            v += cJp * J * (G[i, jj] * G[k, ll] - G[i, ll] * G[k, jj])
             A[r, s] = v
             A[s, r] = v
     return W
