@@ -281,8 +281,9 @@ def iso_stress_pressure(kind: int, F: np.ndarray, a0: np.ndarray, act: float, p:
     m4 = -2.0 / 3.0
     m5 = -4.0 / 3.0
     # y_a = J^m_a I_a:  dy = al dI + be dJ,  d2y = al d2I + ga (dI dJ + dJ dI) + de dJ dJ + be d2J
-    al1 = J ** m1
     al4 = J ** m4
+    # y1's factor: J^(-2/3) once more (one power per point, not two), or J^0 = 1 (coupled law)
+    al1 = al4 if m1 == m4 else 1.0
     al5 = al4 * al4
     ga1 = m1 * al1 * iJ
     ga4 = m4 * al4 * iJ
