@@ -11,8 +11,8 @@ function of the displacement only:
 
 with gradient  f_a = int P~ grad0 N_a dV + int p_h J n_a dV  (p_h = phi . M^-1 int U'(theta_h) phi dV,
 n_a = F^-T grad0 N_a) and exact Hessian = the isochoric material and geometric tangent
-+ int p_h J (n_a (x) n_b - n_b (x) n_a) dV + G^T M^-1 H M^-1 G, with G = int phi (J n)^T dV (4 x 81)
-and H = int U''(theta_h) phi phi^T dV. With phi = [1] this is the Q1P0 element of
++ int p_h J (n_a (x) n_b - n_b (x) n_a) dV (added to the law's 9x9 tangent at each point)
++ G^T M^-1 H M^-1 G, with G = int phi (J n)^T dV (4 x 81) and H = int U''(theta_h) phi phi^T dV. With phi = [1] this is the Q1P0 element of
 ``femuscle.fem.kernels`` (theta = v/V, p = U'(theta)). Q2P1 is inf-sup stable (Boffi, Brezzi &
 Fortin 2013, Mixed Finite Element Methods, sec. 8.6), so a large bulk modulus does not lock.
 
@@ -26,7 +26,7 @@ import numba as nb
 import numpy as np
 
 from femuscle.fem.kernels import _det_inv
-from femuscle.materials.kernels import iso_stress, volumetric
+from femuscle.materials.kernels import iso_stress, iso_stress_pressure, volumetric
 
 NPG = 64  # composite Gauss points per macro element
 NND = 27
@@ -141,9 +141,11 @@ def element_forces_q2p1(
             J = _kinematics(x, cells27, dN, e, g, F, Finv, nsp)
             if J <= 0.0:
                 continue
-            W = iso_stress(kind, F, fibres[cell, g % 8], act[cell], p, P, A, want_tangent)
-            w_e += W * wq
             ph = _p1(phi, e, g, pbar)
+            # the pressure's initial-stress tangent p_h J (n_a (x) n_b - n_b (x) n_a) is folded
+            # into A as p_h d2J/dF dF by the law (81 terms per point, not one per 81 x 81 entry)
+            W = iso_stress_pressure(kind, F, fibres[cell, g % 8], act[cell], p, P, A, want_tangent, ph)
+            w_e += W * wq
             for a in range(NND):
                 for i in range(3):
                     s = 0.0
@@ -158,7 +160,6 @@ def element_forces_q2p1(
                             for jj in range(3):
                                 s += dN[e, g, a, jj] * A[3 * i + jj, kl]
                             T[a, i, kl] = s
-                pj = ph * J * wq
                 for a in range(NND):
                     for i in range(3):
                         r = 3 * a + i
@@ -167,9 +168,7 @@ def element_forces_q2p1(
                                 s = 0.0
                                 for L in range(3):
                                     s += T[a, i, 3 * k + L] * dN[e, g, bb, L]
-                                s *= wq
-                                s += pj * (nsp[a, i] * nsp[bb, k] - nsp[a, k] * nsp[bb, i])
-                                k_loc[r, 3 * bb + k] += s
+                                k_loc[r, 3 * bb + k] += s * wq
         if want_tangent:
             # mirror the upper node blocks, then add the symmetric volumetric part G^T M^-1 H M^-1 G
             for a in range(NND):
