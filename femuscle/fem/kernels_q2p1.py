@@ -12,9 +12,10 @@ function of the displacement only:
 with gradient  f_a = int P~ grad0 N_a dV + int p_h J n_a dV  (p_h = phi . M^-1 int U'(theta_h) phi dV,
 n_a = F^-T grad0 N_a) and exact Hessian = the isochoric material and geometric tangent
 + int p_h J (n_a (x) n_b - n_b (x) n_a) dV (added to the law's 9x9 tangent at each point)
-+ G^T M^-1 H M^-1 G, with G = int phi (J n)^T dV (4 x 81) and H = int U''(theta_h) phi phi^T dV. With phi = [1] this is the Q1P0 element of
-``femuscle.fem.kernels`` (theta = v/V, p = U'(theta)). Q2P1 is inf-sup stable (Boffi, Brezzi &
-Fortin 2013, Mixed Finite Element Methods, sec. 8.6), so a large bulk modulus does not lock.
++ G^T M^-1 H M^-1 G, with G = int phi (J n)^T dV (4 x 81) and H = int U''(theta_h) phi phi^T dV.
+With phi = [1] this is the Q1P0 element of ``femuscle.fem.kernels`` (theta = v/V, p = U'(theta)).
+Q2P1 is inf-sup stable (Boffi, Brezzi & Fortin 2013, Mixed Finite Element Methods, sec. 8.6), so a
+large bulk modulus does not lock.
 
 Element dofs: 81, local dof = 3 m + i (macro node m, component i). Material, fibre and activation
 of Gauss point (s, q) are those of hex8 cell ``sub[e, s]`` at its Gauss point q.
